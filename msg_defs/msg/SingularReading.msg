@@ -1,0 +1,8 @@
+# One singular reading: the released joint's encoder value where it stopped and turned back
+# (zero velocity at a direct kinematic singularity), with the two locked joints' values.
+
+std_msgs/Header header   # stamp = time of the fitted peak (from joint-state stamps), seconds
+uint8 released_joint     # index of the released joint, 0, 1 or 2 (no unit)
+float64[3] position      # encoder readings q of joints 0-2 at the peak, metres
+float64 fit_rms          # RMS residual of the parabola fitted around the peak, metres
+uint32 samples_used      # number of joint samples in that fit (count)

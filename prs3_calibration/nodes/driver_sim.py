@@ -1,0 +1,27 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Placeholder for the driver_sim node (simulated robot: publishes joint_states)."""
+
+import sys
+
+
+def main(argv=None):
+    """Say that the driver_sim node is not implemented yet and return exit status 2."""
+    print('prs3_calibration driver_sim: not implemented yet.', file=sys.stderr)
+    return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())
