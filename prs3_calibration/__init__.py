@@ -1,7 +1,36 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Self-calibration of 3-PRS parallel manipulators through direct kinematic singularities.
 
 The core (everything but :mod:`prs3_calibration.nodes`) is pure numpy/scipy and never imports
 rclpy.
 """
 
+from prs3_calibration.kinematics import (
+    Assembly, forward_kinematics, inverse_kinematics, KinematicsError, NoAssemblyError,
+    UnreachablePoseError)
+from prs3_calibration.model import KinematicParameters, PARAMETER_NAMES
+from prs3_calibration.singularity import (
+    Folds, NoSingularityError, singular_reading, singular_reading_bisection,
+    singular_reading_derivatives, solve_folds, trace_release)
+
 __version__ = '0.1.0'
+
+__all__ = [
+    'Assembly', 'Folds', 'forward_kinematics', 'inverse_kinematics', 'KinematicParameters',
+    'KinematicsError', 'NoAssemblyError', 'NoSingularityError', 'PARAMETER_NAMES',
+    'singular_reading', 'singular_reading_bisection', 'singular_reading_derivatives',
+    'solve_folds', 'trace_release', 'UnreachablePoseError',
+]

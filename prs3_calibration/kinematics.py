@@ -1,0 +1,457 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Closure equations of the 3-PRS loop, their derivatives, and the FDS and IDS.
+
+Conventions (DESIGN.md section 2): leg i has azimuth th_i = (0, alpha, beta); its revolute joint
+sits at b_i = d_i [cos th_i cos g_i, sin th_i cos g_i, sin g_i] with d_i = q_i + d0_i; its
+spherical joint at a_i = b_i + l_i [-cos lam_i cos th_i, -cos lam_i sin th_i, sin lam_i]. The
+closure residuals f = (f01, f12, f20), f_ij = |a_i - a_j|^2 - |a'_i - a'_j|^2 (m^2). Every
+function is vectorised: `lam` and `q` may carry any leading batch shape (..., 3).
+
+Platform orientation: R = Rz(phi) Ry(theta) Rx(psi); `psi` and `theta` are the tilt angles the
+IDS takes, `phi` and the horizontal position are the dependent (parasitic) motions.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Leg pairs of the closure equations, in residual order.
+PAIRS = ((0, 1), (1, 2), (2, 0))
+#: PAIR_SIGNS[k, m] = +1 / -1 when leg m is the first / second leg of pair k, else 0.
+PAIR_SIGNS = np.array([[1.0, -1.0, 0.0], [0.0, 1.0, -1.0], [-1.0, 0.0, 1.0]])
+#: Closure residual (m^2) below which a loop counts as closed.
+CLOSURE_TOLERANCE = 1e-13
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+class KinematicsError(ValueError):
+    """Base class of the kinematic failures (a ValueError: the input cannot be served)."""
+
+
+class NoAssemblyError(KinematicsError):
+    """The loop cannot close in the working mode for these encoder readings."""
+
+
+class UnreachablePoseError(KinematicsError):
+    """No working-mode encoder readings reach the requested platform pose."""
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Per-robot constants derived from the parameters (radians, metres)."""
+
+    azimuth: np.ndarray       # (3,) th_i
+    radial: np.ndarray        # (3, 3) horizontal unit vector of leg i, rows
+    rail: np.ndarray          # (3, 3) rail unit vector r_i, rows
+    leg_length: np.ndarray    # (3,)
+    gamma: np.ndarray         # (3,)
+    d0: np.ndarray            # (3,)
+    platform: np.ndarray      # (3, 3) a'_i in the platform frame, rows
+    platform_sq: np.ndarray   # (3,) |a'_i - a'_j|^2 per pair
+
+
+def geometry(params):
+    """Return the :class:`Geometry` of `params` (a KinematicParameters)."""
+    th = params.azimuths
+    radial = np.stack([np.cos(th), np.sin(th), np.zeros(3)], axis=1)
+    cg, sg = np.cos(params.gamma), np.sin(params.gamma)
+    rail = radial * cg[:, None] + np.outer(sg, _EZ)
+    platform = params.r_p * radial
+    diff = PAIR_SIGNS @ platform
+    return Geometry(th, radial, rail, params.l.copy(), params.gamma.copy(), params.d0.copy(),
+                    platform, np.einsum('kx,kx->k', diff, diff))
+
+
+@dataclass(frozen=True)
+class LoopTerms:
+    """The closure residuals and first derivatives at a batch of loop states.
+
+    Shapes (batch ...): `joints` a_i (..., 3, 3); `leg_dir` u_i = da_i/dlam_i (..., 3, 3);
+    `pair_vec` e_k = a_i - a_j (..., 3, 3); `f` (..., 3) m^2; `jac_lam` df/dlam (..., 3, 3) m^2/rad;
+    `jac_q` df/dq (..., 3, 3) m (also df/dd0).
+    """
+
+    geometry: Geometry
+    lam: np.ndarray
+    d: np.ndarray
+    joints: np.ndarray
+    leg_dir: np.ndarray
+    pair_vec: np.ndarray
+    f: np.ndarray
+    jac_lam: np.ndarray
+    jac_q: np.ndarray
+
+
+def loop_terms(params, lam, q, geom=None):
+    """Evaluate the closure residuals and their first derivatives (see :class:`LoopTerms`)."""
+    g = geometry(params) if geom is None else geom
+    lam = np.asarray(lam, dtype=float)
+    d = np.asarray(q, dtype=float) + g.d0
+    cl, sl = np.cos(lam), np.sin(lam)
+    length = g.leg_length
+    joints = (d[..., None] * g.rail
+              + length[:, None] * (-cl[..., None] * g.radial + sl[..., None] * _EZ))
+    leg_dir = length[:, None] * (sl[..., None] * g.radial + cl[..., None] * _EZ)
+    pair_vec = np.einsum('km,...mx->...kx', PAIR_SIGNS, joints)
+    f = np.einsum('...kx,...kx->...k', pair_vec, pair_vec) - g.platform_sq
+    jac_lam = 2.0 * PAIR_SIGNS * np.einsum('...kx,...cx->...kc', pair_vec, leg_dir)
+    jac_q = 2.0 * PAIR_SIGNS * np.einsum('...kx,cx->...kc', pair_vec, g.rail)
+    return LoopTerms(g, lam, d, joints, leg_dir, pair_vec, f, jac_lam, jac_q)
+
+
+def closure(params, lam, q):
+    """Return the closure residuals f = (f01, f12, f20) (m^2), shape (..., 3)."""
+    return loop_terms(params, lam, q).f
+
+
+def level_start(params, q):
+    """Return the eq. 9 start lam_i = arccos((d_i cos g_i - r_p) / l_i) (rad), shape (..., 3).
+
+    It is the exact solution for a symmetric robot at equal readings (level platform). The
+    arccos argument is clipped to [-1, 1] where a leg cannot reach a level platform.
+    """
+    d = np.asarray(q, dtype=float) + params.d0
+    with np.errstate(invalid='ignore'):
+        ratio = (d * np.cos(params.gamma) - params.r_p) / params.l
+    return np.arccos(np.clip(ratio, -1.0, 1.0))
+
+
+def in_working_mode(params, lam, jac_lam):
+    """Return a boolean mask (...,): the working mode 0 < lam_i < pi/2 - gamma_i, det > 0."""
+    lam = np.asarray(lam)
+    in_box = np.all((lam > 0.0) & (lam < np.pi / 2 - params.gamma), axis=-1)
+    return in_box & (np.linalg.det(jac_lam) > 0.0)
+
+
+def solve_closure(params, q, lam0, max_iter=40, max_step=0.2):
+    """Newton-solve f(lam; q) = 0 from `lam0`, batched; return (lam, converged mask).
+
+    Steps are capped at `max_step` rad so Newton stays in the basin it starts in. Converged
+    entries have |f| <= CLOSURE_TOLERANCE; no working-mode check is made here.
+    """
+    q = np.asarray(q, dtype=float)
+    lam = np.array(np.broadcast_to(lam0, q.shape), dtype=float)
+    geom = geometry(params)
+    done = np.zeros(q.shape[:-1], dtype=bool)
+    for _ in range(max_iter):
+        terms = loop_terms(params, lam, q, geom)
+        small = np.max(np.abs(terms.f), axis=-1) <= CLOSURE_TOLERANCE
+        try:
+            step = np.linalg.solve(terms.jac_lam, -terms.f[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            break
+        step_norm = np.max(np.abs(step), axis=-1, keepdims=True)
+        step = np.where(np.isfinite(step_norm),
+                        step * np.minimum(1.0, max_step / np.maximum(step_norm, 1e-300)), 0.0)
+        # A converged entry takes one more (tiny) polishing step, then it is frozen.
+        lam = np.where(done[..., None], lam, lam + step)
+        newly = small & (step_norm[..., 0] < 1e-12)
+        if np.all(done | newly):
+            done |= newly
+            break
+        done |= newly
+    terms = loop_terms(params, lam, q, geom)
+    converged = np.all(np.isfinite(terms.f), axis=-1) & (
+        np.max(np.abs(terms.f), axis=-1) <= CLOSURE_TOLERANCE)
+    return lam, converged
+
+
+@dataclass(frozen=True)
+class Assembly:
+    """A closed loop: leg angles, spherical-joint centres and the platform pose.
+
+    `lam` (3,) rad; `joints` (3, 3) spherical joint centres in the base frame (m), rows;
+    `position` (3,) platform centre (m); `rotation` (3, 3); `q` (3,) encoder readings (m).
+    Batched results carry a leading batch shape on every array.
+    """
+
+    q: np.ndarray
+    lam: np.ndarray
+    joints: np.ndarray
+    position: np.ndarray
+    rotation: np.ndarray
+
+    @property
+    def tilt(self):
+        """Return (psi, theta) (rad): the tilt angles of R = Rz(phi) Ry(theta) Rx(psi)."""
+        return euler_tilt(self.rotation)
+
+    @property
+    def heading(self):
+        """Return phi (rad), the parasitic rotation about the vertical."""
+        r = self.rotation
+        return np.arctan2(r[..., 1, 0], r[..., 0, 0])
+
+
+def _triangle_frame(points):
+    """Return an orthonormal frame (..., 3, 3) (columns) attached to three points (..., 3, 3)."""
+    x = points[..., 1, :] - points[..., 0, :]
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    z = np.cross(x, points[..., 2, :] - points[..., 0, :])
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=-1)
+
+
+def platform_pose(params, joints):
+    """Return (position (..., 3) m, rotation (..., 3, 3)) mapping a'_i onto the joints a_i."""
+    platform = geometry(params).platform
+    rotation = _triangle_frame(joints) @ _triangle_frame(platform).T
+    position = joints.mean(axis=-2) - np.einsum('...ij,j->...i', rotation, platform.mean(axis=0))
+    return position, rotation
+
+
+def euler_tilt(rotation):
+    """Return (psi, theta) (rad) of R = Rz(phi) Ry(theta) Rx(psi), batched."""
+    r = np.asarray(rotation)
+    theta = np.arctan2(-r[..., 2, 0], np.hypot(r[..., 2, 1], r[..., 2, 2]))
+    psi = np.arctan2(r[..., 2, 1], r[..., 2, 2])
+    return psi, theta
+
+
+def rotation_zyx(phi, theta, psi):
+    """Return R = Rz(phi) Ry(theta) Rx(psi), batched over the angles' common shape (rad)."""
+    phi, theta, psi = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (phi, theta, psi)))
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    return np.stack([
+        np.stack([cf * ct, cf * st * sp - sf * cp, cf * st * cp + sf * sp], axis=-1),
+        np.stack([sf * ct, sf * st * sp + cf * cp, sf * st * cp - cf * sp], axis=-1),
+        np.stack([-st, ct * sp, ct * cp], axis=-1),
+    ], axis=-2)
+
+
+def _check_readings(q):
+    q = np.asarray(q, dtype=float)
+    if q.ndim == 0 or q.shape[-1] != 3:
+        raise ValueError(f'encoder readings q must have shape (..., 3), got {q.shape}')
+    if not np.all(np.isfinite(q)):
+        raise ValueError('encoder readings q must be finite (m)')
+    return q
+
+
+def level_pose(params, q_mean, max_iter=60):
+    """Return (q (3,) m, lam (3,) rad) of the level platform whose mean reading is `q_mean`.
+
+    It is the safe start every continuation begins from: for any robot, asymmetric or not, a
+    level platform is in the working mode. Newton on the platform height with backtracking;
+    raises NoAssemblyError when no level pose has that mean reading.
+    """
+    geom = geometry(params)
+    # Height of a level platform for the mean leg (eq. 9 geometry) as the first guess.
+    d = q_mean + np.mean(geom.d0)
+    g, length = np.mean(geom.gamma), np.mean(geom.leg_length)
+    reach = length ** 2 - (d * np.cos(g) - params.r_p) ** 2
+    if not reach > 0.0:
+        raise NoAssemblyError(f'no level pose has mean reading {q_mean!r} m')
+    z = d * np.sin(g) + np.sqrt(reach)
+
+    def mean_error(z):
+        q, lam = _inverse(params, z, 0.0, 0.0)
+        return np.mean(q) - q_mean, q, lam
+
+    step = 0.0
+    for _ in range(max_iter):
+        try:
+            error, q, lam = mean_error(z)
+            slope = (mean_error(z + 1e-7)[0] - error) / 1e-7
+        except UnreachablePoseError:
+            if step == 0.0:
+                raise NoAssemblyError(f'no level pose has mean reading {q_mean!r} m') from None
+            step /= 2.0  # overshot the reachable heights: backtrack
+            z -= step
+            continue
+        if abs(error) < 1e-15:
+            return q, lam
+        step = -error / slope
+        if abs(step) < 1e-16:
+            return q, lam
+        z += step
+    raise NoAssemblyError(f'no level pose has mean reading {q_mean!r} m (search did not converge)')
+
+
+def continue_assembly(params, q_from, lam_from, q_to, min_step=1e-6):
+    """Follow the working-mode assembly from (q_from, lam_from) to readings `q_to` (m).
+
+    Natural-parameter continuation on the straight line between the readings, with adaptive
+    steps; every step must stay in the working mode. Returns lam (3,) at `q_to`; raises
+    NoAssemblyError when the working mode is lost on the way.
+    """
+    q_from, q_to = np.asarray(q_from, dtype=float), np.asarray(q_to, dtype=float)
+    lam = np.asarray(lam_from, dtype=float)
+    t, dt = 0.0, 0.25
+    while t < 1.0:
+        t_next = min(1.0, t + dt)
+        q = q_from + t_next * (q_to - q_from)
+        lam_next, ok = solve_closure(params, q, lam)
+        if ok and in_working_mode(params, lam_next, loop_terms(params, lam_next, q).jac_lam):
+            t, lam = t_next, lam_next
+            dt = min(0.5, dt * 2.0)
+        else:
+            dt /= 4.0
+            if dt < min_step:
+                raise NoAssemblyError(f'the working mode is lost between readings '
+                                      f'{q_from.tolist()} m and {q_to.tolist()} m')
+    return lam
+
+
+def start_pose(params, q):
+    """Return a level pose (q (3,) m, lam (3,) rad) to continue towards readings `q` from.
+
+    The level platform at the same mean reading when it exists; near the top of the workspace
+    (where no level pose has that mean) the nearest lower level pose, in 5 mm steps up to 0.1 m.
+    """
+    target_mean = float(np.mean(q))
+    for offset in np.arange(0.0, 0.1001, 0.005):
+        try:
+            return level_pose(params, target_mean + offset)
+        except NoAssemblyError:
+            continue
+    raise NoAssemblyError(f'no level pose within 0.1 m of the mean reading {target_mean!r} m')
+
+
+def _assemble_by_continuation(params, q):
+    """Return the working-mode lam (3,) at one triple q, continued from a level pose."""
+    level, lam = start_pose(params, q)
+    return continue_assembly(params, level, lam, q)
+
+
+def forward_kinematics(params, q, lam0=None):
+    """Solve the FDS: the working-mode assembly at encoder readings `q` (m), shape (..., 3).
+
+    Newton on the 3x3 closure system from the eq. 9 start (or `lam0`, rad); a result in the box
+    0 < lam_i < 90 deg - gamma_i with det(df/dlam) > 0 is the working mode (DESIGN.md 2). Where
+    Newton misses it (far from the eq. 9 start, e.g. strongly tilted or asymmetric robots) the
+    assembly is continued from the level pose instead. Raises NoAssemblyError when the loop
+    cannot close in the working mode.
+    """
+    q = _check_readings(q)
+    start = level_start(params, q) if lam0 is None else lam0
+    lam, converged = solve_closure(params, q, start)
+    terms = loop_terms(params, lam, q)
+    working = converged & in_working_mode(params, lam, terms.jac_lam)
+    if not np.all(working):
+        flat_q, flat_lam = q.reshape(-1, 3), lam.reshape(-1, 3).copy()
+        for n in np.flatnonzero(~working.reshape(-1)):
+            try:
+                flat_lam[n] = _assemble_by_continuation(params, flat_q[n])
+            except NoAssemblyError as error:
+                raise NoAssemblyError(f'the loop does not close in the working mode for '
+                                      f'encoder readings {flat_q[n].tolist()} m: {error}') from None
+        lam = flat_lam.reshape(q.shape)
+        terms = loop_terms(params, lam, q)
+    position, rotation = platform_pose(params, terms.joints)
+    return Assembly(q, lam, terms.joints, position, rotation)
+
+
+def _plane_residuals(geom, position, rotation):
+    """Return each joint's distance from its leg plane (m), (..., 3), and the joints."""
+    joints = position[..., None, :] + np.einsum('...ij,mj->...mi', rotation, geom.platform)
+    normal = np.stack([-geom.radial[:, 1], geom.radial[:, 0], np.zeros(3)], axis=1)
+    return np.einsum('...mx,mx->...m', joints, normal), joints, normal
+
+
+def inverse_kinematics(params, z, psi, theta):
+    """Solve the IDS: encoder readings q (m), shape (..., 3), for a platform pose.
+
+    `z` platform-centre height (m), `psi`, `theta` tilt angles (rad); the dependent x, y and phi
+    follow from the constraint that each spherical joint stays in its leg plane. Raises
+    UnreachablePoseError when a leg cannot reach its joint in the working mode.
+    """
+    return _inverse(params, z, psi, theta)[0]
+
+
+def _inverse(params, z, psi, theta, max_iter=30):
+    """Solve the IDS; return (q (..., 3) m, lam (..., 3) rad)."""
+    z, psi, theta = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (z, psi, theta)))
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(psi)) and np.all(np.isfinite(theta))):
+        raise ValueError('pose z (m), psi and theta (rad) must be finite')
+    geom = geometry(params)
+    xyphi = np.zeros(z.shape + (3,))
+    for _ in range(max_iter):
+        position = np.stack([xyphi[..., 0], xyphi[..., 1], z], axis=-1)
+        rotation = rotation_zyx(xyphi[..., 2], theta, psi)
+        residual, joints, normal = _plane_residuals(geom, position, rotation)
+        # d(joint)/dphi = ez x (joint - position) for a rotation about the vertical.
+        dphi = np.cross(_EZ, joints - position[..., None, :])
+        jac = np.concatenate([np.broadcast_to(normal[:, :2], residual.shape + (2,)),
+                              np.einsum('...mx,mx->...m', dphi, normal)[..., None]], axis=-1)
+        step = np.linalg.solve(jac, -residual[..., None])[..., 0]
+        xyphi = xyphi + step
+        if np.max(np.abs(step), initial=0.0) < 1e-15:
+            break
+    position = np.stack([xyphi[..., 0], xyphi[..., 1], z], axis=-1)
+    rotation = rotation_zyx(xyphi[..., 2], theta, psi)
+    residual, joints, _ = _plane_residuals(geom, position, rotation)
+    if not np.all(np.abs(residual) <= 1e-12):
+        raise UnreachablePoseError('no platform position keeps every joint in its leg plane')
+    # In its leg plane, joint i sits at radius rho and height h; the revolute joint at distance
+    # d along the rail solves |a - b| = l. The working mode (lam + gamma < 90 deg) is the root
+    # beyond the joint's projection onto the rail.
+    rho = np.einsum('...mx,mx->...m', joints, geom.radial)
+    height = joints[..., 2]
+    cg, sg = np.cos(geom.gamma), np.sin(geom.gamma)
+    along = rho * cg + height * sg
+    across_sq = (rho * sg - height * cg) ** 2
+    gap = geom.leg_length ** 2 - across_sq
+    if np.any(gap < 0.0):
+        raise UnreachablePoseError('a leg is too short to reach its spherical joint')
+    d = along + np.sqrt(gap)
+    lam = np.arctan2(height - d * sg, d * cg - rho)
+    q = d - geom.d0
+    terms = loop_terms(params, lam, q, geom)
+    if not np.all(in_working_mode(params, lam, terms.jac_lam)):
+        raise UnreachablePoseError('the pose is outside the working mode '
+                                   '(0 < lam_i < 90 deg - gamma_i, det(df/dlam) > 0)')
+    return q, lam
+
+
+def closure_second_terms(terms):
+    """Return second-derivative building blocks at `terms`, each (..., 3, 3).
+
+    `uu[m, c] = u_m . u_c` (m^2), `ru[m, c] = r_m . u_c` (m), `ew[k, c] = e_k . w_c` (m^2) with
+    w_c = d^2 a_c / dlam_c^2; from them dJ[k, c]/dlam_m = 2 S[k, c] (S[k, m] uu[m, c] +
+    delta_cm ew[k, c]) and dJ[k, c]/dq_m = 2 S[k, c] S[k, m] ru[m, c] (S = PAIR_SIGNS).
+    """
+    g = terms.geometry
+    cl, sl = np.cos(terms.lam), np.sin(terms.lam)
+    second = g.leg_length[:, None] * (cl[..., None] * g.radial - sl[..., None] * _EZ)
+    uu = np.einsum('...mx,...cx->...mc', terms.leg_dir, terms.leg_dir)
+    ru = np.einsum('mx,...cx->...mc', g.rail, terms.leg_dir)
+    ew = np.einsum('...kx,...cx->...kc', terms.pair_vec, second)
+    return uu, ru, ew
+
+
+def closure_parameter_jacobian(params, terms):
+    """Return df/dk (..., 3, 12) (m^2 per m or rad) in PARAMETER_NAMES order at `terms`."""
+    g = terms.geometry
+    cl, sl = np.cos(terms.lam), np.sin(terms.lam)
+    cg, sg = np.cos(g.gamma), np.sin(g.gamma)
+    tangent = np.stack([-g.radial[:, 1], g.radial[:, 0], np.zeros(3)], axis=1)
+    # da_m/dth_m, da_m/dl_m, da_m/dgamma_m, each (..., 3 legs, 3 xyz)
+    da_dth = (terms.d * cg - g.leg_length * cl)[..., None] * tangent
+    da_dl = -cl[..., None] * g.radial + sl[..., None] * _EZ
+    da_dg = terms.d[..., None] * (-sg[:, None] * g.radial + cg[:, None] * _EZ)
+
+    def per_leg(da):
+        return 2.0 * PAIR_SIGNS * np.einsum('...kx,...mx->...km', terms.pair_vec, da)
+
+    sin_pair = np.array([np.sin(g.azimuth[i] - g.azimuth[j]) for i, j in PAIRS])
+    dc_dth = PAIR_SIGNS * (2.0 * params.r_p ** 2 * sin_pair)[:, None]
+    dth = per_leg(da_dth) - dc_dth
+    dr_p = np.broadcast_to(-2.0 * g.platform_sq / params.r_p, terms.f.shape)
+    return np.concatenate([dth[..., 1:], dr_p[..., None], per_leg(da_dl), per_leg(da_dg),
+                           terms.jac_q], axis=-1)

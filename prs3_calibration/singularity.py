@@ -1,0 +1,418 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Singular readings: the released joint's maximum on the working branch (DESIGN.md section 3).
+
+With joints j, k locked, the released joint i and the platform form a 1-DOF loop whose reading
+q_i rises to a fold of the closure equations (det(df/dlam) = 0) and falls. The fold is solved
+directly by Newton on {f(lam, q_i) = 0, det(df/dlam) = 0}, seeded by tracing the working branch
+from the level-platform pose (cold) or by a previous solution (warm). Derivatives come from the
+envelope theorem: dq_i*/dk = -(w^T df/dk) / (w^T df/dq_i), w the left null vector of df/dlam.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from prs3_calibration.kinematics import (
+    CLOSURE_TOLERANCE, closure_parameter_jacobian, closure_second_terms, continue_assembly,
+    geometry, KinematicsError, loop_terms, PAIR_SIGNS, start_pose)
+
+#: LOCKED_JOINTS[i]: the locked joints, in increasing order, when joint i is released.
+LOCKED_JOINTS = ((1, 2), (0, 2), (0, 1))
+#: Largest warm-start move of the leg angles (rad) still taken as the same fold.
+WARM_START_MAX_MOVE = 0.1
+
+
+class NoSingularityError(KinematicsError):
+    """No valid fold on the working branch for this release; the message says why."""
+
+
+def _check_release(released, q_locked):
+    """Validate a batch of releases; return (released (N,) int, q_locked (N, 2) float)."""
+    released = np.atleast_1d(np.asarray(released))
+    if released.dtype == bool or not np.issubdtype(released.dtype, np.integer):
+        if not np.all(np.isfinite(released.astype(float))) or np.any(
+                released.astype(float) != np.round(released.astype(float))):
+            raise ValueError(f'released joint must be an integer in {{0, 1, 2}}, got {released}')
+    released = released.astype(int)
+    if np.any((released < 0) | (released > 2)):
+        raise ValueError(f'released joint must be 0, 1 or 2, got {released[(released < 0) | (released > 2)][0]}')
+    q_locked = np.asarray(q_locked, dtype=float)
+    q_locked = q_locked.reshape(1, -1) if q_locked.ndim == 1 else q_locked
+    if q_locked.shape != (released.size, 2):
+        raise ValueError(f'q_locked must hold 2 locked readings (m) per release, shape '
+                         f'({released.size}, 2), got {np.shape(q_locked)}')
+    if not np.all(np.isfinite(q_locked)):
+        raise ValueError('q_locked must be finite (m)')
+    return released, q_locked
+
+
+def full_readings(released, q_locked, q_released):
+    """Return encoder triples (N, 3) from released indices, locked pairs and released values."""
+    released = np.atleast_1d(released)
+    q = np.empty((released.size, 3))
+    rows = np.arange(released.size)
+    locked = np.array(LOCKED_JOINTS)[released]
+    q[rows, locked[:, 0]] = q_locked[:, 0]
+    q[rows, locked[:, 1]] = q_locked[:, 1]
+    q[rows, released] = q_released
+    return q
+
+
+def _adjugate(m):
+    """Return adj(m) for a batch of 3x3 matrices (exact also where m is singular)."""
+    c0, c1, c2 = m[..., :, 0], m[..., :, 1], m[..., :, 2]
+    return np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=-2)
+
+
+def _fold_system(terms, released):
+    """Return F (N, 4) = [f, det J] and dF/d(lam, q_released) (N, 4, 4)."""
+    rows = np.arange(released.size)
+    jac = terms.jac_lam
+    adj = _adjugate(jac)
+    uu, ru, ew = closure_second_terms(terms)
+    weighted = np.swapaxes(adj, -1, -2) * PAIR_SIGNS       # [k, c] = adj[c, k] S[k, c]
+    ddet_dlam = 2.0 * (np.einsum('nkc,km,nmc->nm', weighted, PAIR_SIGNS, uu)
+                       + np.einsum('nkm,nkm->nm', weighted, ew))
+    ddet_dq = 2.0 * np.einsum('nkc,km,nmc->nm', weighted, PAIR_SIGNS, ru)
+    system = np.empty((released.size, 4, 4))
+    system[:, :3, :3] = jac
+    system[:, :3, 3] = terms.jac_q[rows, :, released]
+    system[:, 3, :3] = ddet_dlam
+    system[:, 3, 3] = ddet_dq[rows, released]
+    value = np.concatenate([terms.f, np.linalg.det(jac)[:, None]], axis=1)
+    return value, system
+
+
+def _null_vectors(jac):
+    """Return unit (left w, right v) null vectors (N, 3) of nearly singular 3x3 matrices."""
+    adj = _adjugate(jac)
+    rows = np.arange(jac.shape[0])
+    row = np.argmax(np.linalg.norm(adj, axis=2), axis=1)
+    col = np.argmax(np.linalg.norm(adj, axis=1), axis=1)
+    w = adj[rows, row, :]
+    v = adj[rows, :, col]
+    return (w / np.linalg.norm(w, axis=1, keepdims=True),
+            v / np.linalg.norm(v, axis=1, keepdims=True))
+
+
+@dataclass(frozen=True)
+class Folds:
+    """Singular readings of a batch of releases, with their envelope derivatives.
+
+    `released` (N,); `q_locked` (N, 2) m; `q_star` (N,) m, the singular readings; `lam` (N, 3)
+    rad at the fold; `curvature` (N,) d^2 q_i / ds^2 along the unit-speed lam tangent (m/rad^2,
+    negative at a maximum); `dq_dk` (N, 12) (m per m or rad, PARAMETER_NAMES order);
+    `dq_dlocked` (N, 2); `cold` (N,) True where the branch was traced (no usable warm start).
+    """
+
+    released: np.ndarray
+    q_locked: np.ndarray
+    q_star: np.ndarray
+    lam: np.ndarray
+    curvature: np.ndarray
+    dq_dk: np.ndarray
+    dq_dlocked: np.ndarray
+    cold: np.ndarray
+
+    @property
+    def readings(self):
+        """Return the encoder triples (N, 3) at the folds (m)."""
+        return full_readings(self.released, self.q_locked, self.q_star)
+
+
+def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12):
+    """Newton on the fold system, batched; return (lam, q_released, converged mask)."""
+    geom = geometry(params)
+    lam, q_rel = lam.copy(), q_rel.copy()
+    done = np.zeros(released.size, dtype=bool)
+    for _ in range(max_iter):
+        terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
+        value, system = _fold_system(terms, released)
+        with np.errstate(all='ignore'):
+            try:
+                step = np.linalg.solve(system, -value[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = np.stack([np.linalg.lstsq(s, -v, rcond=None)[0]
+                                 for s, v in zip(system, value)])
+        step[done] = 0.0
+        step[~np.all(np.isfinite(step), axis=1)] = np.nan
+        lam += step[:, :3]
+        q_rel += step[:, 3]
+        done |= np.max(np.abs(step), axis=1) < 1e-14
+        if np.all(done | np.isnan(q_rel)):
+            break
+    return lam, q_rel, done
+
+
+def _finish(params, released, q_locked, lam, q_rel, cold, context=''):
+    """Validate converged folds and attach their envelope derivatives; raise on a bad fold."""
+    geom = geometry(params)
+    rows = np.arange(released.size)
+    terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
+    w, v = _null_vectors(terms.jac_lam)
+    f_rel = terms.jac_q[rows, :, released]
+    w_f_rel = np.einsum('nk,nk->n', w, f_rel)
+    # Second derivative of q_i along the curve at the fold: q'' = -w^T f_lamlam[v, v] / w^T f_q.
+    _, _, ew = closure_second_terms(terms)
+    de = np.einsum('km,nmx,nm->nkx', PAIR_SIGNS, terms.leg_dir, v)
+    f_vv = 2.0 * np.einsum('nkx,nkx->nk', de, de) + 2.0 * np.einsum(
+        'km,nkm,nm->nk', PAIR_SIGNS, ew, v ** 2)
+    curvature = -np.einsum('nk,nk->n', w, f_vv) / w_f_rel
+    in_box = np.all((lam > 0.0) & (lam < np.pi / 2 - geom.gamma), axis=1)
+    residual = np.max(np.abs(terms.f), axis=1)
+    checks = (
+        (~np.isfinite(q_rel) | ~(residual <= CLOSURE_TOLERANCE), 'the fold solve did not converge'),
+        (~in_box, 'the fold lies outside the working mode'),
+        (~(curvature < 0.0), 'the fold is not a maximum of the released joint'),
+    )
+    for failed, reason in checks:
+        if np.any(failed):
+            n = np.flatnonzero(failed)[0]
+            raise NoSingularityError(
+                f'{reason}{context} (released joint {released[n]}, locked readings '
+                f'{q_locked[n].tolist()} m; {np.count_nonzero(failed)} of {released.size})')
+    dq_dk = -np.einsum('nk,nkp->np', w, closure_parameter_jacobian(params, terms)) / w_f_rel[:, None]
+    locked = np.array(LOCKED_JOINTS)[released]
+    f_locked = np.stack([terms.jac_q[rows, :, locked[:, 0]], terms.jac_q[rows, :, locked[:, 1]]],
+                        axis=2)
+    dq_dlocked = -np.einsum('nk,nkj->nj', w, f_locked) / w_f_rel[:, None]
+    return Folds(released, q_locked, q_rel, lam, curvature, dq_dk, dq_dlocked, cold)
+
+
+@dataclass(frozen=True)
+class Trace:
+    """The working branch of one release, sampled from its start up to its first fold.
+
+    `lam` (M, 3) rad and `q_released` (M,) m are points on the closed-loop curve; the last point
+    lies just past the fold, where dq_i/ds first turns negative. `seed_lam`, `seed_q` is the
+    interpolated fold estimate between the last two points, `bracket` their distance in the
+    scaled coordinates (lam in rad, q_i / `scale`, `scale` the mean leg length in m).
+    """
+
+    lam: np.ndarray
+    q_released: np.ndarray
+    seed_lam: np.ndarray
+    seed_q: float
+    bracket: float
+    scale: float
+
+    def near_seed(self, lam, q_released):
+        """Return True when (lam, q_released) lies within one bracket length of the seed."""
+        offset = np.append(lam - self.seed_lam, (q_released - self.seed_q) / self.scale)
+        return bool(np.linalg.norm(offset) <= self.bracket)
+
+
+def _assemble_start(params, released, q_locked, start):
+    """Continue from the level pose to the start of the release; return lam (3,) there."""
+    target = full_readings(np.array([released]), q_locked[None, :], start)[0]
+    try:
+        level, lam = start_pose(params, target)
+        return continue_assembly(params, level, lam, target)
+    except KinematicsError as error:
+        raise NoSingularityError(f'the release start {target.tolist()} m is not reachable in '
+                                 f'the working mode from the level pose: {error}') from None
+
+
+def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4000):
+    """Trace the working branch of a release up to its first fold (pseudo-arclength).
+
+    `released` in {0, 1, 2}; `q_locked` the two locked readings (m) in increasing joint order;
+    `start` the released joint's reading at the release (m; default: the mean of the locked
+    readings). Steps are in scaled coordinates (lam in rad, q_i / mean leg length). Returns a
+    :class:`Trace`; raises NoSingularityError when the branch leaves the working mode first.
+    """
+    rel, locked = _check_release(released, q_locked)
+    if rel.size != 1:
+        raise ValueError('trace_release takes one release; use solve_folds for batches')
+    released, q_locked = int(rel[0]), locked[0]
+    start = float(np.mean(q_locked)) if start is None else float(start)
+    if not np.isfinite(start):
+        raise ValueError('start must be a finite reading (m)')
+    geom = geometry(params)
+    scale = float(np.mean(geom.leg_length))
+    lam = _assemble_start(params, released, q_locked, start)
+    y = np.append(lam, start / scale)
+
+    def evaluate(y):
+        q = full_readings(np.array([released]), q_locked[None, :], y[3] * scale)[0]
+        terms = loop_terms(params, y[:3], q, geom)
+        return terms.f, np.column_stack([terms.jac_lam, terms.jac_q[:, released] * scale])
+
+    def tangent(jac, previous=None):
+        t = np.linalg.svd(jac)[2][-1]
+        reference = previous if previous is not None else np.array([0, 0, 0, 1.0])
+        return t if t @ reference > 0 else -t
+
+    f, jac = evaluate(y)
+    t = tangent(jac)
+    if t[3] <= 0.0:
+        raise NoSingularityError('the released joint cannot extend from the release start')
+    points = [y.copy()]
+    h = step
+    for _ in range(max_steps):
+        predicted = y + h * t
+        y_new, converged = predicted.copy(), False
+        for iteration in range(8):
+            f, jac = evaluate(y_new)
+            system = np.vstack([jac, t])
+            correction = np.linalg.solve(system, -np.append(f, t @ (y_new - predicted)))
+            y_new += correction
+            if np.max(np.abs(correction)) < 1e-13:
+                converged = True
+                break
+        lam_ok = np.all((y_new[:3] > 0.0) & (y_new[:3] < np.pi / 2 - geom.gamma))
+        if not converged or np.linalg.norm(y_new - predicted) > 0.5 * h:
+            h /= 2.0
+            if h < 1e-9:
+                raise NoSingularityError('branch tracing failed to converge (step below 1e-9)')
+            continue
+        if not lam_ok:
+            raise NoSingularityError('the working branch leaves the working mode '
+                                     '(0 < lam < 90 deg - gamma) before any fold')
+        f, jac = evaluate(y_new)
+        t_new = tangent(jac, t)
+        points.append(y_new.copy())
+        if t_new[3] <= 0.0:
+            frac = t[3] / (t[3] - t_new[3])
+            seed = y + frac * (y_new - y)
+            pts = np.array(points)
+            return Trace(pts[:, :3], pts[:, 3] * scale, seed[:3], float(seed[3] * scale),
+                         float(np.linalg.norm(y_new - y)), scale)
+        y, t = y_new, t_new
+        if iteration <= 2:
+            h = min(4.0 * step, 1.5 * h)
+    raise NoSingularityError(f'no fold within {max_steps} tracing steps')
+
+
+def solve_folds(params, released, q_locked, warm=None, start=None):
+    """Solve the singular readings of a batch of releases, with derivatives.
+
+    `released` (N,) in {0, 1, 2}; `q_locked` (N, 2) m in increasing joint order; `warm` an
+    earlier :class:`Folds` of the same releases (e.g. for nearby parameters inside LM) whose
+    folds seed Newton directly; entries whose warm solve fails validation or moves more than
+    WARM_START_MAX_MOVE are traced cold and flagged in `.cold`. `start` (N,) or scalar: the
+    released joints' readings at release (default: mean of the locked readings). Returns
+    :class:`Folds`; raises NoSingularityError naming the first bad release.
+    """
+    released, q_locked = _check_release(released, q_locked)
+    n = released.size
+    lam = np.full((n, 3), np.nan)
+    q_rel = np.full(n, np.nan)
+    cold = np.ones(n, dtype=bool)
+    if warm is not None:
+        if warm.released.shape != (n,) or np.any(warm.released != released):
+            raise ValueError('warm start must come from the same releases')
+        lam_w, q_w, ok = _fold_newton(params, released, q_locked, warm.lam, warm.q_star)
+        ok &= np.max(np.abs(lam_w - warm.lam), axis=1) < WARM_START_MAX_MOVE
+        ok &= np.all((lam_w > 0.0) & (lam_w < np.pi / 2 - params.gamma), axis=1)
+        lam[ok], q_rel[ok], cold = lam_w[ok], q_w[ok], ~ok
+    starts = np.broadcast_to(np.mean(q_locked, axis=1) if start is None else start, (n,))
+    for i in np.flatnonzero(cold):
+        trace = trace_release(params, released[i], q_locked[i], start=starts[i])
+        lam_i, q_i, _ = _fold_newton(params, released[i:i + 1], q_locked[i:i + 1],
+                                     trace.seed_lam[None, :], np.array([trace.seed_q]))
+        if not (trace.near_seed(lam_i[0], q_i[0]) and q_i[0] >= trace.q_released.max() - 1e-12):
+            raise NoSingularityError(
+                f'the fold Newton left the traced branch (released joint {released[i]}, '
+                f'locked readings {q_locked[i].tolist()} m)')
+        lam[i], q_rel[i] = lam_i[0], q_i[0]
+    return _finish(params, released, q_locked, lam, q_rel, cold)
+
+
+def singular_reading(params, released, q_locked, start=None):
+    """Return the singular reading (m) of joint `released` with the others locked at `q_locked`.
+
+    `released` in {0, 1, 2}; `q_locked` the two other encoder readings (m) in increasing joint
+    order; `start` the released joint's reading at release (default: their mean). The value is
+    the first fold met along the working branch from the start. Raises NoSingularityError.
+    """
+    return float(solve_folds(params, released, np.asarray(q_locked, dtype=float).reshape(1, -1)
+                             if np.ndim(q_locked) == 1 else q_locked, start=start).q_star[0])
+
+
+def singular_reading_derivatives(params, released, q_locked, start=None):
+    """Return (q* (m), dq*/dk (12,), dq*/dq_locked (2,)) for one release (envelope theorem)."""
+    folds = solve_folds(params, released, q_locked, start=start)
+    return float(folds.q_star[0]), folds.dq_dk[0], folds.dq_dlocked[0]
+
+
+def _closes(params, q, lam0, max_iter=100, tolerance=1e-15):
+    """Paper-style feasibility: minimise |f|^2 (damped Gauss-Newton); return (ok, lam)."""
+    geom = geometry(params)
+    lam = lam0.copy()
+    terms = loop_terms(params, lam, q, geom)
+    cost = terms.f @ terms.f
+    damping = 1e-12
+    for _ in range(max_iter):
+        if cost <= tolerance ** 2:
+            break
+        jac = terms.jac_lam
+        normal = jac.T @ jac
+        step = np.linalg.solve(normal + damping * np.trace(normal) * np.eye(3), -jac.T @ terms.f)
+        trial = loop_terms(params, lam + step, q, geom)
+        trial_cost = trial.f @ trial.f
+        if trial_cost < cost:
+            lam, terms, cost = lam + step, trial, trial_cost
+            damping = max(damping / 10.0, 1e-15)
+        else:
+            damping *= 10.0
+            if damping > 1e6:
+                break
+    feasible = cost <= tolerance ** 2 and np.all((lam > 0) & (lam < np.pi / 2 - geom.gamma))
+    return bool(feasible), lam
+
+
+def singular_reading_bisection(params, released, q_locked, tol=1e-13, start=None):
+    """Return the singular reading (m) by the paper's method: bisection on FDS feasibility.
+
+    The lower bracket is the release start (default: the mean of the locked readings); the
+    upper bracket grows in steps of 1 to 4 mm until the loop no longer closes in the working
+    mode; each test minimises the sum of *squares* of the closure residuals from the last
+    feasible assembly, and passes below `tol`-level residuals. Reference only: slow, and a
+    later feasible region within one step of the first fold would mislead it.
+    """
+    rel, locked = _check_release(released, q_locked)
+    released, q_locked = int(rel[0]), locked[0]
+    lower = float(np.mean(q_locked)) if start is None else float(start)
+    first = lower
+    lam = _assemble_start(params, released, q_locked, lower)
+
+    def feasible(value, lam):
+        q = full_readings(np.array([released]), q_locked[None, :], value)[0]
+        return _closes(params, q, lam)
+
+    # Grow the upper bracket in steps of at most 4 mm, and only along the working mode
+    # (det > 0): a longer jump, warm-started, can land on a later feasible region.
+    width = 1e-3
+    while True:
+        upper = lower + width
+        ok, lam_up = feasible(upper, lam)
+        if ok:
+            q = full_readings(np.array([released]), q_locked[None, :], upper)[0]
+            ok = np.linalg.det(loop_terms(params, lam_up, q).jac_lam) > 0.0
+        if not ok:
+            break
+        lower, lam, width = upper, lam_up, min(2.0 * width, 4e-3)
+        if upper - first > 0.5:
+            raise NoSingularityError('the loop closes up to 0.5 m above the release start')
+    while upper - lower > tol:
+        middle = 0.5 * (lower + upper)
+        ok, lam_mid = feasible(middle, lam)
+        if ok:
+            lower, lam = middle, lam_mid
+        else:
+            upper = middle
+    return 0.5 * (lower + upper)
