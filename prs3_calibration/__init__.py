@@ -18,6 +18,7 @@ The core (everything but :mod:`prs3_calibration.nodes`) is pure numpy/scipy and 
 rclpy.
 """
 
+from prs3_calibration.detection import DetectedReading, SingularityDetector
 from prs3_calibration.kinematics import (
     Assembly, forward_kinematics, inverse_kinematics, KinematicsError, NoAssemblyError,
     UnreachablePoseError)
@@ -33,4 +34,5 @@ __all__ = [
     'KinematicsError', 'NoAssemblyError', 'NoSingularityError', 'PARAMETER_NAMES',
     'singular_reading', 'singular_reading_bisection', 'singular_reading_derivatives',
     'solve_folds', 'trace_release', 'UnreachablePoseError',
+    'DetectedReading', 'SingularityDetector',
 ]

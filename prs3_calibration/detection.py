@@ -1,0 +1,450 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Streaming detection of singular readings in a stream of joint samples.
+
+A release shows in the encoder stream as: all joints at rest; one joint (the released one)
+extends while the others stay within a lock tolerance of their rest values; it reaches a
+maximum (the singular configuration, where its velocity crosses zero from extending to
+retracting) and retracts. :class:`SingularityDetector` follows that pattern one sample at a
+time, with bounded memory, and estimates the maximum by a least-squares polynomial fit in time
+over the samples around it (not by the largest sample, which errs by ``c dt^2 / 8``).
+
+Fit (degree and window, from the maths): near the peak
+``q(t) = q* - c/2 tau^2 + d tau^3 + e tau^4 + f tau^5 + g tau^6 + ...`` with ``tau = t - t*``.
+A polynomial fitted by least squares over a window of half-width ``T`` reproduces the terms up
+to its degree; the first even term above it biases the vertex value (degree 2 or 3: the quartic,
+``-3/35 e T^4``; degree 4: the sextic, ``5/231 g T^6``). A parabola has a worse flaw: the cubic
+term biases it at first order in the window's asymmetry ``delta`` (``-3/5 d T^2 delta``), and
+discrete samples cannot centre a window on the true peak better than half a sample interval.
+Degree 4 removes the cubic and quartic terms; the price is noise: the vertex value's standard
+deviation is ``1.87 sigma / sqrt(N)`` over ``N`` uniform samples (``1.5 sigma / sqrt(N)`` for
+degree 2 or 3), which the wider window that degree 4 allows more than repays.
+
+The window is set by height, not by a fixed time: it spans the samples within ``fit_drop`` of
+the peak (``T = sqrt(2 fit_drop / c)``, with ``c`` from a first parabola fit), clipped to
+``fit_window`` and widened to ``min_fit_samples``. For a smooth release of rise ``h`` the
+coefficients scale as ``e ~ c^2 / h``, ``g ~ c^3 / h^2`` (up to constants ~0.1), so the bias is
+``~ 1e-3 fit_drop^3 / h^2`` whatever the curvature, while a fixed time window serving curvatures
+from 0.1 to 10 m/s^2 would be 10x too wide at one end or too short at the other. All samples have
+the same variance (noise plus quantisation ``res^2 / 12``), so unweighted least squares is the
+minimum-variance linear fit.
+
+Stamps are seconds (float) taken from the samples themselves (message stamps), never from
+arrival time. Positions are metres, in the joint order fixed at construction.
+"""
+
+import collections
+import dataclasses
+import math
+
+import numpy as np
+
+# Kinds of rejected input, counted in SingularityDetector.diagnostics.
+INPUT_REJECTION_KINDS = (
+    'non_finite_stamp',
+    'non_finite_position',
+    'not_numeric',
+    'wrong_length',
+    'duplicate_stamp',
+    'out_of_order_stamp',
+)
+
+# Outcomes of the detector's state machine, counted in SingularityDetector.events.
+EVENT_KINDS = (
+    'stream_gap',
+    'commanded_move',
+    'release_started',
+    'detected',
+    'aborted_locked_joint_moved',
+    'aborted_rise_too_small',
+    'aborted_stalled',
+    'aborted_timeout',
+    'rejected_history_too_short',
+    'rejected_too_few_samples',
+    'rejected_not_a_maximum',
+    'rejected_vertex_outside_window',
+    'rejected_fit_rms',
+)
+
+_SETTLING = 'settling'
+_REST = 'rest'
+_RELEASING = 'releasing'
+_CONFIRMING = 'confirming'
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class DetectedReading:
+    """One singular reading found in the stream.
+
+    Attributes
+    ----------
+    released:
+        Index of the released joint in the detector's joint order.
+    q:
+        Encoder readings at the peak, metres, shape (joint_count,): the released entry is the
+        fitted peak value, the locked entries are the locked joints' readings averaged over
+        the fit window.
+    stamp:
+        Time of the fitted peak, seconds, on the clock of the input stamps.
+    fit_rms:
+        RMS of the fit residuals of the released joint, metres.
+    samples:
+        Number of samples used in the final fit.
+
+    """
+
+    released: int
+    q: np.ndarray
+    stamp: float
+    fit_rms: float
+    samples: int
+
+
+def _require_positive(name, value, unit):
+    value = float(value)
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f'{name} must be a finite number > 0 {unit}, got {value!r}')
+    return value
+
+
+def _require_int(name, value, low, high=None):
+    if isinstance(value, bool) or int(value) != value:
+        raise ValueError(f'{name} must be an integer, got {value!r}')
+    value = int(value)
+    if value < low or (high is not None and value > high):
+        accepted = f'>= {low}' if high is None else f'in [{low}, {high}]'
+        raise ValueError(f'{name} must be an integer {accepted}, got {value}')
+    return value
+
+
+def fit_peak(t, y, degree):
+    """Fit a polynomial in time to one peak and return its local maximum.
+
+    ``t`` (seconds) is centred and scaled to [-1, 1] before the least-squares fit, so the
+    Vandermonde matrix stays well conditioned whatever the stamps' epoch.
+
+    Returns ``(vertex_time, vertex_value, curvature, rms)`` with curvature ``-q''`` at the
+    vertex in units of ``y`` per second squared, or ``None`` when the fit has no local maximum
+    inside the window (no real root of the derivative in [-1, 1] with negative second
+    derivative).
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    offset = float(y.max())
+    y = y - offset
+    centre = 0.5 * (t[0] + t[-1])
+    half_width = 0.5 * (t[-1] - t[0])
+    x = (t - centre) / half_width
+    vandermonde = np.vander(x, degree + 1, increasing=True)
+    coef, _, _, _ = np.linalg.lstsq(vandermonde, y, rcond=None)
+    residual = y - vandermonde @ coef
+    rms = float(np.sqrt(np.mean(residual * residual)))
+    poly = np.polynomial.Polynomial(coef)
+    first = poly.deriv(1)
+    second = poly.deriv(2)
+    candidates = []
+    for root in first.roots():
+        # Companion-matrix roots lose digits when the top coefficient is tiny: polish them.
+        x = root.real
+        for _ in range(4):
+            slope = second(x)
+            if slope == 0.0:
+                break
+            x -= first(x) / slope
+        if abs(root.imag) < 1e-3 and -1.0 <= x <= 1.0 and second(x) < 0.0:
+            candidates.append(x)
+    if not candidates:
+        return None
+    vertex = min(candidates, key=abs)
+    curvature = -float(second(vertex)) / half_width**2
+    return centre + vertex * half_width, offset + float(poly(vertex)), curvature, rms
+
+
+class SingularityDetector:
+    """Find singular readings (released-joint maxima) in a stream of joint samples.
+
+    Feed samples one at a time with :meth:`update`; it returns the readings completed by that
+    sample (usually none, at most one). Memory is bounded by ``buffer_size`` samples.
+
+    States: *settling* (waiting until every joint has stayed within ``lock_tolerance`` of a
+    reference for ``rest_time``), *rest*, *releasing* (exactly one joint left its rest value
+    upwards, the others stay locked), *confirming* (the peak is passed, waiting for the samples
+    after it that the fit window needs). Anything else (two or three joints moving, one joint
+    moving down, a locked joint leaving its tolerance, no retraction, a gap in the stream)
+    sends the detector back to settling without a reading.
+
+    Parameters (metres, seconds)
+    ----------
+    joint_count:
+        Number of joints in every sample (>= 2).
+    lock_tolerance:
+        Largest deviation of a joint from its rest value still counted as locked, metres.
+        Must be well above the encoder noise (a few sigma at least).
+    min_rise:
+        Smallest rise of the released joint from its rest value to the peak, metres.
+    fit_window:
+        Largest full width of the fit window, seconds.
+    fit_drop:
+        Height below the peak that bounds the fit window, metres (see the module docstring).
+    fit_degree:
+        Degree of the fitted polynomial (2 to 4).
+    min_fit_samples:
+        Fewest samples in the fit (> fit_degree); the window is widened to reach it.
+    max_fit_rms:
+        Largest accepted RMS of the fit residuals, metres.
+    rest_time:
+        Time every joint must stay within ``lock_tolerance`` before a release counts, seconds.
+    stall_time:
+        A release whose maximum is older than this without a retraction of ``fit_drop`` is
+        abandoned (stalled, or stopped at a limit), seconds.
+    max_release_time:
+        Longest time from release start to the peak's confirmation, seconds.
+    max_gap:
+        Largest interval between consecutive samples; a longer gap abandons any release and
+        restarts settling, seconds.
+    buffer_size:
+        Samples kept for the fit (ring buffer).
+
+    """
+
+    def __init__(self, joint_count=3, lock_tolerance=2e-5, min_rise=1e-3, fit_window=0.2,
+                 fit_drop=2e-4, fit_degree=4, min_fit_samples=9, max_fit_rms=5e-6,
+                 rest_time=0.01, stall_time=0.25, max_release_time=2.0, max_gap=0.05,
+                 buffer_size=2048):
+        self.joint_count = _require_int('joint_count', joint_count, 2)
+        self.lock_tolerance = _require_positive('lock_tolerance', lock_tolerance, 'metres')
+        self.min_rise = _require_positive('min_rise', min_rise, 'metres')
+        self.fit_window = _require_positive('fit_window', fit_window, 'seconds')
+        self.fit_drop = _require_positive('fit_drop', fit_drop, 'metres')
+        self.fit_degree = _require_int('fit_degree', fit_degree, 2, 4)
+        self.min_fit_samples = _require_int('min_fit_samples', min_fit_samples,
+                                            self.fit_degree + 2)
+        self.max_fit_rms = _require_positive('max_fit_rms', max_fit_rms, 'metres')
+        self.rest_time = _require_positive('rest_time', rest_time, 'seconds')
+        self.stall_time = _require_positive('stall_time', stall_time, 'seconds')
+        self.max_release_time = _require_positive('max_release_time', max_release_time,
+                                                  'seconds')
+        self.max_gap = _require_positive('max_gap', max_gap, 'seconds')
+        self.buffer_size = _require_int('buffer_size', buffer_size, self.min_fit_samples)
+        if self.min_rise <= self.lock_tolerance:
+            raise ValueError(f'min_rise ({self.min_rise} m) must exceed lock_tolerance '
+                             f'({self.lock_tolerance} m)')
+        self.diagnostics = dict.fromkeys(INPUT_REJECTION_KINDS, 0)
+        self.events = dict.fromkeys(EVENT_KINDS, 0)
+        self._buffer = collections.deque(maxlen=self.buffer_size)
+        self._last_stamp = None
+        self._settle(None, None)
+
+    @property
+    def state(self):
+        """Return the current state name ('settling', 'rest', 'releasing', 'confirming')."""
+        return self._state
+
+    def reset(self):
+        """Forget the stream (buffer, last stamp, state); keep the counters."""
+        self._buffer.clear()
+        self._last_stamp = None
+        self._settle(None, None)
+
+    def update(self, stamp, positions):
+        """Take one sample and return the readings it completes (a list, usually empty).
+
+        ``stamp`` is seconds from the sample's own time stamp; ``positions`` is a sequence of
+        ``joint_count`` readings in metres. Bad samples (non-finite, wrong length, stamp not
+        after the previous accepted one) are dropped and counted in :attr:`diagnostics`.
+        """
+        try:
+            stamp = float(stamp)
+        except (TypeError, ValueError):
+            self.diagnostics['not_numeric'] += 1
+            return []
+        if not math.isfinite(stamp):
+            self.diagnostics['non_finite_stamp'] += 1
+            return []
+        try:
+            q = positions.tolist() if isinstance(positions, np.ndarray) else list(positions)
+        except TypeError:
+            self.diagnostics['not_numeric'] += 1
+            return []
+        if len(q) != self.joint_count:
+            self.diagnostics['wrong_length'] += 1
+            return []
+        try:
+            if not all(math.isfinite(value) for value in q):
+                self.diagnostics['non_finite_position'] += 1
+                return []
+        except TypeError:
+            self.diagnostics['not_numeric'] += 1
+            return []
+        last = self._last_stamp
+        if last is not None:
+            if stamp == last:
+                self.diagnostics['duplicate_stamp'] += 1
+                return []
+            if stamp < last:
+                self.diagnostics['out_of_order_stamp'] += 1
+                return []
+            if stamp - last > self.max_gap:
+                self.events['stream_gap'] += 1
+                self._buffer.clear()
+                self._settle(stamp, q)
+        self._last_stamp = stamp
+        self._buffer.append((stamp, *q))
+        state = self._state
+        if state == _REST:
+            self._on_rest(stamp, q)
+        elif state == _SETTLING:
+            self._on_settling(stamp, q)
+        else:
+            return self._on_release(stamp, q)
+        return []
+
+    # -- state machine ----------------------------------------------------------------------
+
+    def _settle(self, stamp, q):
+        self._state = _SETTLING
+        self._reference = q
+        self._settle_start = stamp
+        self._released = None
+
+    def _on_settling(self, stamp, q):
+        reference = self._reference
+        tolerance = self.lock_tolerance
+        if reference is None or any(abs(a - b) > tolerance for a, b in zip(q, reference)):
+            self._reference = q
+            self._settle_start = stamp
+        elif stamp - self._settle_start >= self.rest_time:
+            self._state = _REST
+
+    def _on_rest(self, stamp, q):
+        reference = self._reference
+        tolerance = self.lock_tolerance
+        moving = [j for j in range(self.joint_count) if abs(q[j] - reference[j]) > tolerance]
+        if not moving:
+            return
+        if len(moving) == 1 and q[moving[0]] > reference[moving[0]]:
+            released = moving[0]
+            self.events['release_started'] += 1
+            self._state = _RELEASING
+            self._released = released
+            self._release_start = stamp
+            self._locked = [j for j in range(self.joint_count) if j != released]
+            self._peak_value = q[released]
+            self._peak_stamp = stamp
+            return
+        self.events['commanded_move'] += 1
+        self._settle(stamp, q)
+
+    def _abandon(self, event, stamp, q):
+        self.events[event] += 1
+        self._settle(stamp, q)
+        return []
+
+    def _on_release(self, stamp, q):
+        reference = self._reference
+        tolerance = self.lock_tolerance
+        for j in self._locked:
+            if abs(q[j] - reference[j]) > tolerance:
+                return self._abandon('aborted_locked_joint_moved', stamp, q)
+        if stamp - self._release_start > self.max_release_time:
+            return self._abandon('aborted_timeout', stamp, q)
+        if self._state == _CONFIRMING:
+            if stamp >= self._fit_centre + self._fit_half_width:
+                return self._finish(stamp, q)
+            return []
+        value = q[self._released]
+        if value > self._peak_value:
+            self._peak_value = value
+            self._peak_stamp = stamp
+        if self._peak_value - value >= self.fit_drop:
+            if self._peak_value - reference[self._released] < self.min_rise:
+                return self._abandon('aborted_rise_too_small', stamp, q)
+            return self._first_fit(stamp, q)
+        if stamp - self._peak_stamp > self.stall_time:
+            return self._abandon('aborted_stalled', stamp, q)
+        return []
+
+    # -- fitting ----------------------------------------------------------------------------
+
+    def _samples(self):
+        return np.array(self._buffer, dtype=float)
+
+    def _first_fit(self, stamp, q):
+        """Locate the peak roughly: fit the samples within fit_drop of the largest one."""
+        data = self._samples()
+        t = data[:, 0]
+        y = data[:, 1 + self._released]
+        peak = int(np.searchsorted(t, self._peak_stamp))
+        low_side = np.nonzero(y[:peak] < self._peak_value - self.fit_drop)[0]
+        high_side = np.nonzero(y[peak:] < self._peak_value - self.fit_drop)[0]
+        first = low_side[-1] + 1 if low_side.size else 0
+        last = peak + high_side[0] - 1 if high_side.size else len(t) - 1
+        first = max(first, int(np.searchsorted(t, self._peak_stamp - 0.5 * self.fit_window)))
+        # Sharp peaks leave fewer samples above fit_drop than a fit needs: widen.
+        while last - first + 1 < self.min_fit_samples and (first > 0 or last < len(t) - 1):
+            first = max(first - 1, 0)
+            last = min(last + 1, len(t) - 1)
+        if last - first + 1 < self.min_fit_samples:
+            return self._abandon('rejected_history_too_short', stamp, q)
+        fit = fit_peak(t[first:last + 1], y[first:last + 1], 2)
+        if fit is None:
+            return self._abandon('rejected_not_a_maximum', stamp, q)
+        vertex_time, _, curvature, _ = fit
+        sample_interval = float(np.median(np.diff(t[first:last + 1])))
+        half_width = min(math.sqrt(2.0 * self.fit_drop / curvature), 0.5 * self.fit_window)
+        half_width = max(half_width, 0.5 * self.min_fit_samples * sample_interval)
+        self._fit_centre = vertex_time
+        self._fit_half_width = half_width
+        self._state = _CONFIRMING
+        if stamp >= vertex_time + half_width:
+            return self._finish(stamp, q)
+        return []
+
+    def _finish(self, stamp, q):
+        """Fit the final window centred on the peak, validate, and emit the reading."""
+        data = self._samples()
+        t = data[:, 0]
+        released = self._released
+        centre = self._fit_centre
+        half_width = self._fit_half_width
+        for _ in range(3):
+            if t[0] > centre - half_width:
+                return self._abandon('rejected_history_too_short', stamp, q)
+            inside = np.abs(t - centre) <= half_width
+            count = int(np.count_nonzero(inside))
+            if count < self.min_fit_samples:
+                return self._abandon('rejected_too_few_samples', stamp, q)
+            fit = fit_peak(t[inside], data[inside, 1 + released], self.fit_degree)
+            if fit is None:
+                return self._abandon('rejected_not_a_maximum', stamp, q)
+            vertex_time, vertex_value, _, rms = fit
+            shift = vertex_time - centre
+            # Re-centre on the vertex while it is off-centre and the samples allow it.
+            if abs(shift) <= 0.05 * half_width or vertex_time + half_width > stamp:
+                break
+            centre = vertex_time
+        if abs(vertex_time - centre) > 0.5 * half_width:
+            return self._abandon('rejected_vertex_outside_window', stamp, q)
+        if rms > self.max_fit_rms:
+            return self._abandon('rejected_fit_rms', stamp, q)
+        if vertex_value - self._reference[released] < self.min_rise:
+            return self._abandon('aborted_rise_too_small', stamp, q)
+        reading_q = data[inside, 1:].mean(axis=0)
+        reading_q[released] = vertex_value
+        reading = DetectedReading(released=released, q=reading_q, stamp=float(vertex_time),
+                                  fit_rms=rms, samples=count)
+        self.events['detected'] += 1
+        self._settle(stamp, q)
+        return [reading]
