@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Streaming detection of singular readings in a stream of joint samples.
+"""
+Streaming detection of singular readings in a stream of joint samples.
 
 A release shows in the encoder stream as: all joints at rest; one joint (the released one)
 extends while the others stay within a lock tolerance of their rest values; it reaches a
@@ -86,7 +87,8 @@ _CONFIRMING = 'confirming'
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class DetectedReading:
-    """One singular reading found in the stream.
+    """
+    One singular reading found in the stream.
 
     Attributes
     ----------
@@ -130,7 +132,8 @@ def _require_int(name, value, low, high=None):
 
 
 def fit_peak(t, y, degree):
-    """Fit a polynomial in time to one peak and return its local maximum.
+    """
+    Fit a polynomial in time to one peak and return its local maximum.
 
     ``t`` (seconds) is centred and scaled to [-1, 1] before the least-squares fit, so the
     Vandermonde matrix stays well conditioned whatever the stamps' epoch.
@@ -173,7 +176,8 @@ def fit_peak(t, y, degree):
 
 
 class SingularityDetector:
-    """Find singular readings (released-joint maxima) in a stream of joint samples.
+    """
+    Find singular readings (released-joint maxima) in a stream of joint samples.
 
     Feed samples one at a time with :meth:`update`; it returns the readings completed by that
     sample (usually none, at most one). Memory is bounded by ``buffer_size`` samples.
@@ -259,7 +263,8 @@ class SingularityDetector:
         self._settle(None, None)
 
     def update(self, stamp, positions):
-        """Take one sample and return the readings it completes (a list, usually empty).
+        """
+        Take one sample and return the readings it completes (a list, usually empty).
 
         ``stamp`` is seconds from the sample's own time stamp; ``positions`` is a sequence of
         ``joint_count`` readings in metres. Bad samples (non-finite, wrong length, stamp not

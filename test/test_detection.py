@@ -41,7 +41,8 @@ def skewed_pulse(rise, peak_time):
 
 
 class Stream:
-    """Piecewise-defined joint trajectories sampled on a uniform clock.
+    """
+    Piecewise-defined joint trajectories sampled on a uniform clock.
 
     Each segment is a function of local time returning (n, 3) positions; the stream keeps the
     truth (peak value, time, locked readings) of every release it contains.
@@ -75,7 +76,8 @@ class Stream:
         return self
 
     def release(self, joint, shape, duration, peak=None):
-        """Let ``joint`` follow ``shape`` (offset from its value) for ``duration`` seconds.
+        """
+        Let ``joint`` follow ``shape`` (offset from its value) for ``duration`` seconds.
 
         ``peak`` is ``(time, rise)`` of the shape's maximum when it is a true singular reading
         that must be detected; None for aborted or ill-formed releases.
