@@ -12,15 +12,272 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Placeholder for the detector node (detector: joint_states in, singular_readings out)."""
+"""
+Detector node: sensor_msgs/JointState on ``joint_states`` in, SingularReading out.
 
+A thin wrapper over :class:`prs3_calibration.detection.SingularityDetector`: it maps the
+message's joint names onto the configured order, converts header stamps (never arrival time) to
+seconds, feeds the detector and publishes each reading on ``output_topic`` (default
+``singular_readings``, relative so namespaces and remapping apply). Bad messages are dropped,
+counted and logged once per kind; the node never dies on input.
+"""
+
+import math
 import sys
 
+from builtin_interfaces.msg import Time
+from prs3_calibration.detection import SingularityDetector
+from prs3_calibration_msgs.msg import SingularReading
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.validate_topic_name import validate_topic_name
+from sensor_msgs.msg import JointState
 
-def main(argv=None):
-    """Say that the detector node is not implemented yet and return exit status 2."""
-    print('prs3_calibration detector: not implemented yet.', file=sys.stderr)
-    return 2
+# Detector settings exposed as parameters: name -> (default, type, description).
+DETECTOR_PARAMETERS = {
+    'lock_tolerance': (
+        2e-5, float, 'Largest deviation of a locked joint from its rest value, metres (> 0; '
+        'well above the encoder noise).'),
+    'min_rise': (
+        1e-3, float, 'Smallest rise of the released joint from rest to its peak, metres '
+        '(> lock_tolerance).'),
+    'fit_window': (0.2, float, 'Largest full width of the peak-fit window, seconds (> 0).'),
+    'fit_drop': (
+        2e-4, float, 'Height below the peak that bounds the fit window, metres (> 0). A '
+        'release must retract at least this far before it is reported.'),
+    'fit_degree': (4, int, 'Degree of the polynomial fitted around the peak (2 to 4).'),
+    'min_fit_samples': (9, int, 'Fewest samples in the peak fit (>= fit_degree + 2).'),
+    'max_fit_rms': (5e-6, float, 'Largest accepted RMS of the fit residuals, metres (> 0).'),
+    'rest_time': (
+        0.01, float, 'Time all joints must stay within lock_tolerance before a release '
+        'counts, seconds (> 0).'),
+    'stall_time': (
+        0.25, float, 'A release with no new maximum and no retraction for this long is '
+        'abandoned (stall or limit), seconds (> 0).'),
+    'max_release_time': (
+        2.0, float, 'Longest time from release start to a reported peak, seconds (> 0).'),
+    'max_gap': (
+        0.05, float, 'Largest interval between joint-state stamps; a longer gap abandons a '
+        'release, seconds (> 0).'),
+    'buffer_size': (2048, int, 'Samples kept for the peak fit (>= min_fit_samples).'),
+}
+DEFAULT_JOINT_NAMES = ['joint_0', 'joint_1', 'joint_2']
+DEFAULT_OUTPUT_TOPIC = 'singular_readings'
+INPUT_TOPIC = 'joint_states'
+
+# Message-level rejections (before the detector sees a sample), logged once per kind.
+MESSAGE_REJECTION_KINDS = {
+    'missing_stamp': 'header stamp is zero (unset)',
+    'name_position_mismatch': 'name and position arrays differ in length',
+    'missing_joint': 'a configured joint is missing from the message',
+    'duplicate_joint_name': 'a joint name appears twice in the message',
+}
+SAMPLE_REJECTION_TEXT = {
+    'non_finite_stamp': 'non-finite stamp',
+    'non_finite_position': 'NaN or infinite position',
+    'not_numeric': 'non-numeric stamp or position',
+    'wrong_length': 'wrong number of positions',
+    'duplicate_stamp': 'duplicate stamp (same as the previous sample)',
+    'out_of_order_stamp': 'stamp earlier than the previous sample',
+}
+
+
+class ParameterError(ValueError):
+    """A node parameter has a value outside its accepted range."""
+
+
+def validated_joint_names(names):
+    """Return ``names`` as a list of three distinct non-empty strings, else raise."""
+    names = list(names)
+    if len(names) != 3 or not all(isinstance(name, str) and name for name in names):
+        raise ParameterError(f'joint_names must be 3 non-empty names (joints 0, 1, 2), got '
+                             f'{names!r}')
+    if len(set(names)) != 3:
+        raise ParameterError(f'joint_names must be distinct, got {names!r}')
+    return names
+
+
+def validated_topic(name, value):
+    """Return ``value`` if it is a valid ROS topic name, else raise naming ``name``."""
+    try:
+        validate_topic_name(value)
+    except Exception as error:     # rclpy raises its own InvalidTopicNameException
+        raise ParameterError(f'{name} must be a valid topic name, got {value!r}: {error}')
+    return value
+
+
+def split_stamp(origin_sec, seconds):
+    """Return a builtin_interfaces/Time for ``origin_sec + seconds`` (seconds)."""
+    whole = math.floor(seconds)
+    nanosec = int(round((seconds - whole) * 1e9))
+    if nanosec >= 1_000_000_000:
+        whole, nanosec = whole + 1, nanosec - 1_000_000_000
+    return Time(sec=int(origin_sec + whole), nanosec=nanosec)
+
+
+class DetectorNode(Node):
+    """Subscribe to joint states, publish singular readings (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('detector', **kwargs)
+        settings = self._declare_settings()
+        self.joint_names = validated_joint_names(self._declare(
+            'joint_names', DEFAULT_JOINT_NAMES, ParameterType.PARAMETER_STRING_ARRAY,
+            'Names of joints 0, 1, 2 in JointState messages (any order in the message; '
+            'other joints are ignored).'))
+        output_topic = validated_topic('output_topic', self._declare(
+            'output_topic', DEFAULT_OUTPUT_TOPIC, ParameterType.PARAMETER_STRING,
+            'Topic for prs3_calibration_msgs/SingularReading (relative by default).'))
+        queue_depth = self._declare(
+            'queue_depth', 1000, ParameterType.PARAMETER_INTEGER,
+            'Depth of the reliable joint_states subscription queue (>= 1).')
+        if isinstance(queue_depth, bool) or not isinstance(queue_depth, int) or queue_depth < 1:
+            raise ParameterError(f'queue_depth must be an integer >= 1, got {queue_depth!r}')
+        try:
+            self.detector = SingularityDetector(joint_count=3, **settings)
+        except ValueError as error:
+            raise ParameterError(str(error)) from error
+        self.rejections = dict.fromkeys(MESSAGE_REJECTION_KINDS, 0)
+        self._logged_kinds = set()
+        self._sample_rejections_seen = 0
+        self._name_order = None
+        self._index = None
+        self._origin_sec = None
+        self.readings_published = 0
+        self.messages_received = 0
+        self._publisher = self.create_publisher(SingularReading, output_topic, 100)
+        self._subscription = self.create_subscription(
+            JointState, INPUT_TOPIC, self._on_joint_state,
+            QoSProfile(depth=queue_depth, reliability=ReliabilityPolicy.RELIABLE))
+        self.get_logger().info(
+            f'detecting singular readings of joints {self.joint_names} on '
+            f'{self._subscription.topic_name} -> {self._publisher.topic_name} '
+            f'(lock tolerance {self.detector.lock_tolerance} m, minimum rise '
+            f'{self.detector.min_rise} m, fit drop {self.detector.fit_drop} m, fit window '
+            f'<= {self.detector.fit_window} s, degree {self.detector.fit_degree})')
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _declare(self, name, default, parameter_type, description, dynamic=False):
+        descriptor = ParameterDescriptor(
+            description=description, read_only=True, dynamic_typing=dynamic,
+            type=ParameterType.PARAMETER_NOT_SET if dynamic else parameter_type)
+        return self.declare_parameter(name, default, descriptor).value
+
+    def _declare_settings(self):
+        settings = {}
+        for name, (default, kind, description) in DETECTOR_PARAMETERS.items():
+            # Dynamic typing lets `-p fit_drop:=1` (an integer) through to a clear check here.
+            value = self._declare(name, default, None, description, dynamic=True)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(f'{name} must be a number, got {value!r}')
+            if kind is int and value != int(value):
+                raise ParameterError(f'{name} must be an integer, got {value!r}')
+            settings[name] = kind(value)
+        return settings
+
+    # -- input ------------------------------------------------------------------------------
+
+    def _reject(self, kind, detail=''):
+        self.rejections[kind] += 1
+        self._log_once(kind, MESSAGE_REJECTION_KINDS[kind], detail)
+
+    def _log_once(self, kind, text, detail=''):
+        if kind in self._logged_kinds:
+            return
+        self._logged_kinds.add(kind)
+        self.get_logger().warning(
+            f'dropping bad joint_states input: {text}{detail} (logged once; further '
+            f'occurrences are only counted)')
+
+    def _joint_index(self, names):
+        """Return the message index of each configured joint, or a rejection kind."""
+        if names != self._name_order:
+            order = {}
+            for position, name in enumerate(names):
+                if name in order:
+                    return 'duplicate_joint_name', f': {name!r}'
+                order[name] = position
+            missing = [name for name in self.joint_names if name not in order]
+            if missing:
+                return 'missing_joint', f': {missing} not in {list(names)}'
+            extra = sorted(set(order) - set(self.joint_names))
+            if extra:
+                if 'extra_joints' not in self._logged_kinds:
+                    self._logged_kinds.add('extra_joints')
+                    self.get_logger().info(f'ignoring joints not configured: {extra}')
+            self._name_order = list(names)
+            self._index = [order[name] for name in self.joint_names]
+        return self._index, ''
+
+    def _on_joint_state(self, msg):
+        self.messages_received += 1
+        stamp = msg.header.stamp
+        if stamp.sec == 0 and stamp.nanosec == 0:
+            return self._reject('missing_stamp')
+        names, positions = msg.name, msg.position
+        if len(names) != len(positions):
+            return self._reject('name_position_mismatch',
+                                f': {len(names)} names, {len(positions)} positions')
+        index, detail = self._joint_index(names)
+        if isinstance(index, str):
+            return self._reject(index, detail)
+        if self._origin_sec is None:
+            # Seconds relative to a whole-second origin keep sub-nanosecond float resolution.
+            self._origin_sec = stamp.sec
+        seconds = (stamp.sec - self._origin_sec) + stamp.nanosec * 1e-9
+        readings = self.detector.update(seconds, [positions[i] for i in index])
+        rejected = sum(self.detector.diagnostics.values())
+        if rejected != self._sample_rejections_seen:
+            self._sample_rejections_seen = rejected
+            for kind, count in self.detector.diagnostics.items():
+                if count:
+                    self._log_once(kind, SAMPLE_REJECTION_TEXT[kind])
+        for reading in readings:
+            self._publish(reading, msg.header.frame_id)
+
+    def _publish(self, reading, frame_id):
+        msg = SingularReading()
+        msg.header.stamp = split_stamp(self._origin_sec, reading.stamp)
+        msg.header.frame_id = frame_id
+        msg.released_joint = reading.released
+        msg.position = [float(value) for value in reading.q]
+        msg.fit_rms = float(reading.fit_rms)
+        msg.samples_used = int(reading.samples)
+        self._publisher.publish(msg)
+        self.readings_published += 1
+        self.get_logger().info(
+            f'singular reading: joint {reading.released} ({self.joint_names[reading.released]}) '
+            f'peak {reading.q[reading.released]:.9f} m, locked '
+            f'{[round(float(v), 9) for i, v in enumerate(reading.q) if i != reading.released]} '
+            f'm, fit RMS {reading.fit_rms * 1e6:.3f} um over {reading.samples} samples')
+
+
+def main(args=None):
+    """Run the detector node until shutdown (SIGINT or SIGTERM); return the exit status."""
+    rclpy.init(args=args)
+    try:
+        node = DetectorNode()
+    except ParameterError as error:
+        print(f'detector: invalid parameter: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        # spin_once in a loop (not spin()) so that SIGTERM's shutdown ends the loop promptly.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
