@@ -115,7 +115,8 @@ class Folds:
     `released` (N,); `q_locked` (N, 2) m; `q_star` (N,) m, the singular readings; `lam` (N, 3)
     rad at the fold; `curvature` (N,) d^2 q_i / ds^2 along the unit-speed lam tangent (m/rad^2,
     negative at a maximum); `dq_dk` (N, 12) (m per m or rad, PARAMETER_NAMES order);
-    `dq_dlocked` (N, 2); `cold` (N,) True where the branch was traced (no usable warm start).
+    `dq_dlocked` (N, 2); `cold` (N,) True where the branch was traced (no usable warm start);
+    `valid` (N,) False only for releases that have no valid fold (with `allow_invalid`).
     """
 
     released: np.ndarray
@@ -126,6 +127,7 @@ class Folds:
     dq_dk: np.ndarray
     dq_dlocked: np.ndarray
     cold: np.ndarray
+    valid: np.ndarray
 
     @property
     def readings(self):
@@ -157,8 +159,14 @@ def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12):
     return lam, q_rel, done
 
 
-def _finish(params, released, q_locked, lam, q_rel, cold, context=''):
+def _finish(params, released, q_locked, lam, q_rel, cold, allow_invalid=False, context=''):
     """Validate converged folds and attach their envelope derivatives; raise on a bad fold."""
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid,
+                               context)
+
+
+def _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid, context):
     geom = geometry(params)
     rows = np.arange(released.size)
     terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
@@ -178,18 +186,20 @@ def _finish(params, released, q_locked, lam, q_rel, cold, context=''):
         (~in_box, 'the fold lies outside the working mode'),
         (~(curvature < 0.0), 'the fold is not a maximum of the released joint'),
     )
+    valid = np.ones(released.size, dtype=bool)
     for failed, reason in checks:
-        if np.any(failed):
+        if np.any(failed) and not allow_invalid:
             n = np.flatnonzero(failed)[0]
             raise NoSingularityError(
                 f'{reason}{context} (released joint {released[n]}, locked readings '
                 f'{q_locked[n].tolist()} m; {np.count_nonzero(failed)} of {released.size})')
+        valid &= ~failed
     dq_dk = -np.einsum('nk,nkp->np', w, closure_parameter_jacobian(params, terms)) / w_f_rel[:, None]
     locked = np.array(LOCKED_JOINTS)[released]
     f_locked = np.stack([terms.jac_q[rows, :, locked[:, 0]], terms.jac_q[rows, :, locked[:, 1]]],
                         axis=2)
     dq_dlocked = -np.einsum('nk,nkj->nj', w, f_locked) / w_f_rel[:, None]
-    return Folds(released, q_locked, q_rel, lam, curvature, dq_dk, dq_dlocked, cold)
+    return Folds(released, q_locked, q_rel, lam, curvature, dq_dk, dq_dlocked, cold, valid)
 
 
 @dataclass(frozen=True)
@@ -297,7 +307,7 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
     raise NoSingularityError(f'no fold within {max_steps} tracing steps')
 
 
-def solve_folds(params, released, q_locked, warm=None, start=None):
+def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid=False):
     """Solve the singular readings of a batch of releases, with derivatives.
 
     `released` (N,) in {0, 1, 2}; `q_locked` (N, 2) m in increasing joint order; `warm` an
@@ -305,7 +315,9 @@ def solve_folds(params, released, q_locked, warm=None, start=None):
     folds seed Newton directly; entries whose warm solve fails validation or moves more than
     WARM_START_MAX_MOVE are traced cold and flagged in `.cold`. `start` (N,) or scalar: the
     released joints' readings at release (default: mean of the locked readings). Returns
-    :class:`Folds`; raises NoSingularityError naming the first bad release.
+    :class:`Folds`; raises NoSingularityError naming the first bad release, unless
+    `allow_invalid`, which marks such releases in `.valid` instead (their values are
+    meaningless).
     """
     released, q_locked = _check_release(released, q_locked)
     n = released.size
@@ -321,15 +333,23 @@ def solve_folds(params, released, q_locked, warm=None, start=None):
         lam[ok], q_rel[ok], cold = lam_w[ok], q_w[ok], ~ok
     starts = np.broadcast_to(np.mean(q_locked, axis=1) if start is None else start, (n,))
     for i in np.flatnonzero(cold):
-        trace = trace_release(params, released[i], q_locked[i], start=starts[i])
-        lam_i, q_i, _ = _fold_newton(params, released[i:i + 1], q_locked[i:i + 1],
-                                     trace.seed_lam[None, :], np.array([trace.seed_q]))
-        if not (trace.near_seed(lam_i[0], q_i[0]) and q_i[0] >= trace.q_released.max() - 1e-12):
-            raise NoSingularityError(
-                f'the fold Newton left the traced branch (released joint {released[i]}, '
-                f'locked readings {q_locked[i].tolist()} m)')
-        lam[i], q_rel[i] = lam_i[0], q_i[0]
-    return _finish(params, released, q_locked, lam, q_rel, cold)
+        try:
+            lam[i], q_rel[i] = _cold_fold(params, released[i], q_locked[i], starts[i])
+        except NoSingularityError:
+            if not allow_invalid:
+                raise
+    return _finish(params, released, q_locked, lam, q_rel, cold, allow_invalid)
+
+
+def _cold_fold(params, released, q_locked, start):
+    """Trace one release's working branch and Newton-solve its first fold; return (lam, q)."""
+    trace = trace_release(params, released, q_locked, start=start)
+    lam, q, _ = _fold_newton(params, np.array([released]), q_locked[None, :],
+                             trace.seed_lam[None, :], np.array([trace.seed_q]))
+    if not (trace.near_seed(lam[0], q[0]) and q[0] >= trace.q_released.max() - 1e-12):
+        raise NoSingularityError(f'the fold Newton left the traced branch (released joint '
+                                 f'{released}, locked readings {q_locked.tolist()} m)')
+    return lam[0], q[0]
 
 
 def singular_reading(params, released, q_locked, start=None):
