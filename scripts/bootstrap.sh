@@ -70,6 +70,11 @@ then
     rm -rf "$VENV"
     "$python" -m venv "$VENV"
 fi
+# colcon must not take the ROS packages inside .venv/ or build/ for packages of this workspace.
+mkdir -p "$ROOT/build"
+for folder in "$VENV" "$ROOT/build"; do
+    [ -e "$folder/COLCON_IGNORE" ] || touch "$folder/COLCON_IGNORE"
+done
 PY="$VENV/bin/python"
 
 # --- 2. pinned packages -----------------------------------------------------------------------
