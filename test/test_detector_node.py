@@ -1,0 +1,164 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Test the detector node in its own process, fed JointState over DDS by this test.
+
+The stream is a synthetic one with known peaks; the node's readings must equal what the pure
+detector finds in the same samples (the node only translates messages).
+"""
+
+import math
+import time
+
+import numpy as np
+from prs3_calibration.detection import SingularityDetector
+import pytest
+from ros_harness import spin_until
+from test_detection import cosine_pulse, skewed_pulse, Stream
+
+TIMEOUT_SEC = 15.0
+EPOCH_SEC = 1_700_000_000
+NAMESPACE = '/robot_a'
+JOINT_NAMES = ['slider_a', 'slider_b', 'slider_c']
+# Message order differs from the configured order, and carries a joint the detector ignores.
+MESSAGE_NAMES = ['gripper', 'slider_c', 'slider_a', 'slider_b']
+
+
+def three_releases():
+    """Return stamps (s, from 0) and positions (N, 3) of a stream with three releases."""
+    stream = Stream().hold(0.2)
+    stream.release(2, skewed_pulse(4e-3, 0.08), 0.3, peak=(0.08, 4e-3)).hold(0.2)
+    stream.move((0.255, 0.262, 0.268), 0.2).hold(0.2)
+    stream.release(0, cosine_pulse(6e-3, 0.12), 0.24, peak=(0.12, 6e-3)).hold(0.2)
+    stream.move((0.251, 0.259, 0.27), 0.2).hold(0.2)
+    stream.release(1, skewed_pulse(3e-3, 0.06), 0.25, peak=(0.06, 3e-3)).hold(0.3)
+    t, q = stream.sample(noise=1e-7, resolution=1e-7, seed=21, phase=0.37)
+    return t, q, stream.peaks
+
+
+def stamp_parts(seconds):
+    """Return (sec, nanosec) of EPOCH_SEC + seconds."""
+    whole = math.floor(seconds)
+    nanosec = int(round((seconds - whole) * 1e9))
+    if nanosec >= 1_000_000_000:
+        whole, nanosec = whole + 1, nanosec - 1_000_000_000
+    return EPOCH_SEC + whole, nanosec
+
+
+def joint_state(sec, nanosec, positions, names=MESSAGE_NAMES):
+    """Return a JointState in MESSAGE_NAMES order from positions in the configured order."""
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.header.stamp.sec = sec
+    msg.header.stamp.nanosec = nanosec
+    by_name = dict(zip(JOINT_NAMES, positions))
+    msg.name = list(names)
+    msg.position = [float(by_name.get(name, 0.5)) for name in names]
+    return msg
+
+
+def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_processes):
+    from prs3_calibration_msgs.msg import SingularReading
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    detector = ros_processes.start(
+        'detector', '--ros-args', '-r', f'__ns:={NAMESPACE}',
+        '-p', f'joint_names:={JOINT_NAMES}'.replace("'", ''), '-p', 'output_topic:=readings')
+    publisher = ros_node.create_publisher(
+        JointState, f'{NAMESPACE}/joint_states',
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    received = []
+    subscription = ros_node.create_subscription(
+        SingularReading, f'{NAMESPACE}/readings', received.append, 100)
+    assert spin_until(ros_node, lambda: publisher.get_subscription_count() >= 1
+                      and subscription.get_publisher_count() >= 1, TIMEOUT_SEC), \
+        ros_processes.report()
+
+    t, q, peaks = three_releases()
+    parts = [stamp_parts(value) for value in t]
+    def mismatched(k):
+        msg = joint_state(*stamp_parts(t[k] + 1e-4), q[k])
+        msg.position = msg.position[:3]
+        return msg
+
+    # Bad messages, each sent after good message k (at two k per kind: logged once).
+    bad_message = {
+        'nan': lambda k: joint_state(*stamp_parts(t[k] + 1e-4), [math.nan, 0.25, 0.25]),
+        'unset stamp': lambda k: joint_state(0, 0, q[k]),
+        'missing joint': lambda k: joint_state(*stamp_parts(t[k] + 1e-4), q[k],
+                                               names=MESSAGE_NAMES[:2]),
+        'duplicate stamp': lambda k: joint_state(*parts[k], q[k]),
+        'out of order': lambda k: joint_state(*parts[k - 1], q[k]),
+        'mismatched lengths': mismatched,
+    }
+    bad_after = {}
+    for index, kind in enumerate(bad_message):
+        bad_after[100 * (index + 1)] = bad_after[1000 + 100 * (index + 1)] = kind
+    for k in range(t.size):
+        publisher.publish(joint_state(*parts[k], q[k]))
+        if k in bad_after:
+            publisher.publish(bad_message[bad_after[k]](k))
+        if k % 50 == 49:
+            # Pace at ~2 kHz so that the reliable queue never overflows.
+            spin_until(ros_node, lambda: False, 0.02)
+    assert spin_until(ros_node, lambda: len(received) >= len(peaks), TIMEOUT_SEC), \
+        ros_processes.report()
+    spin_until(ros_node, lambda: False, 0.5)        # nothing more may come
+    ros_node.destroy_subscription(subscription)
+
+    # The pure detector on the same samples, with the node's stamp conversion.
+    seconds = [(sec - parts[0][0]) + nanosec * 1e-9 for sec, nanosec in parts]
+    pure = []
+    reference = SingularityDetector()
+    for stamp, positions in zip(seconds, q.tolist()):
+        pure.extend(reference.update(stamp, positions))
+    assert len(pure) == len(peaks) == len(received)
+    for msg, expected, (joint, peak_time, true_q) in zip(received, pure, peaks):
+        assert msg.released_joint == expected.released == joint
+        np.testing.assert_allclose(msg.position, expected.q, rtol=0, atol=1e-12)
+        assert abs(msg.position[joint] - true_q[joint]) < 0.3e-6
+        stamp = (msg.header.stamp.sec - parts[0][0]) + msg.header.stamp.nanosec * 1e-9
+        assert abs(stamp - expected.stamp) < 2e-9
+        assert abs(stamp - peak_time) < 1e-3
+        assert msg.fit_rms == pytest.approx(expected.fit_rms, rel=1e-9)
+        assert msg.samples_used == expected.samples
+
+    assert detector.poll() is None, 'the detector died on bad input'
+    assert ros_processes.stop(detector) == 0, ros_processes.report()
+    log = detector.output()
+    for text in ('NaN or infinite position', 'header stamp is zero', 'a configured joint is '
+                 'missing', 'duplicate stamp', 'stamp earlier than the previous',
+                 'name and position arrays differ'):
+        assert log.count(text) == 1, (text, log)
+    assert log.count('ignoring joints not configured') == 1
+    assert log.count('singular reading: joint') == len(peaks)
+
+
+@pytest.mark.parametrize('arguments, named', [
+    (['-p', 'lock_tolerance:=-1.0'], 'lock_tolerance'),
+    (['-p', 'joint_names:=[a, b]'], 'joint_names'),
+    (['-p', 'output_topic:=not a topic'], 'output_topic'),
+    (['-p', 'fit_degree:=7'], 'fit_degree'),
+])
+def test_invalid_parameters_stop_the_node_with_the_parameter_named(ros_processes, arguments,
+                                                                   named):
+    process = ros_processes.start('detector', '--ros-args', *arguments)
+    deadline = time.monotonic() + TIMEOUT_SEC
+    while process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert process.poll() == 2, ros_processes.report()
+    assert f'invalid parameter: {named}' in process.output()
