@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Self-calibration of 3-PRS parallel manipulators through direct kinematic singularities.
+"""
+Self-calibration of 3-PRS parallel manipulators through direct kinematic singularities.
 
 The core (everything but :mod:`prs3_calibration.nodes`) is pure numpy/scipy and never imports
 rclpy.

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Closure equations of the 3-PRS loop, their derivatives, and the FDS and IDS.
+"""
+Closure equations of the 3-PRS loop, their derivatives, and the FDS and IDS.
 
 Conventions (DESIGN.md section 2): leg i has azimuth th_i = (0, alpha, beta); its revolute joint
 sits at b_i = d_i [cos th_i cos g_i, sin th_i cos g_i, sin g_i] with d_i = q_i + d0_i; its
@@ -77,11 +78,12 @@ def geometry(params):
 
 @dataclass(frozen=True)
 class LoopTerms:
-    """The closure residuals and first derivatives at a batch of loop states.
+    """
+    The closure residuals and first derivatives at a batch of loop states.
 
     Shapes (batch ...): `joints` a_i (..., 3, 3); `leg_dir` u_i = da_i/dlam_i (..., 3, 3);
-    `pair_vec` e_k = a_i - a_j (..., 3, 3); `f` (..., 3) m^2; `jac_lam` df/dlam (..., 3, 3) m^2/rad;
-    `jac_q` df/dq (..., 3, 3) m (also df/dd0).
+    `pair_vec` e_k = a_i - a_j (..., 3, 3); `f` (..., 3) m^2; `jac_lam` df/dlam (..., 3, 3)
+    m^2/rad; `jac_q` df/dq (..., 3, 3) m (also df/dd0).
     """
 
     geometry: Geometry
@@ -118,7 +120,8 @@ def closure(params, lam, q):
 
 
 def level_start(params, q):
-    """Return the eq. 9 start lam_i = arccos((d_i cos g_i - r_p) / l_i) (rad), shape (..., 3).
+    """
+    Return the eq. 9 start lam_i = arccos((d_i cos g_i - r_p) / l_i) (rad), shape (..., 3).
 
     It is the exact solution for a symmetric robot at equal readings (level platform). The
     arccos argument is clipped to [-1, 1] where a leg cannot reach a level platform.
@@ -137,7 +140,8 @@ def in_working_mode(params, lam, jac_lam):
 
 
 def solve_closure(params, q, lam0, max_iter=40, max_step=0.2):
-    """Newton-solve f(lam; q) = 0 from `lam0`, batched; return (lam, converged mask).
+    """
+    Newton-solve f(lam; q) = 0 from `lam0`, batched; return (lam, converged mask).
 
     Steps are capped at `max_step` rad so Newton stays in the basin it starts in. Converged
     entries have |f| <= CLOSURE_TOLERANCE; no working-mode check is made here.
@@ -171,7 +175,8 @@ def solve_closure(params, q, lam0, max_iter=40, max_step=0.2):
 
 @dataclass(frozen=True)
 class Assembly:
-    """A closed loop: leg angles, spherical-joint centres and the platform pose.
+    """
+    A closed loop: leg angles, spherical-joint centres and the platform pose.
 
     `lam` (3,) rad; `joints` (3, 3) spherical joint centres in the base frame (m), rows;
     `position` (3,) platform centre (m); `rotation` (3, 3); `q` (3,) encoder readings (m).
@@ -244,7 +249,8 @@ def _check_readings(q):
 
 
 def level_pose(params, q_mean, max_iter=60):
-    """Return (q (3,) m, lam (3,) rad) of the level platform whose mean reading is `q_mean`.
+    """
+    Return (q (3,) m, lam (3,) rad) of the level platform whose mean reading is `q_mean`.
 
     It is the safe start every continuation begins from: for any robot, asymmetric or not, a
     level platform is in the working mode. Newton on the platform height with backtracking;
@@ -284,7 +290,8 @@ def level_pose(params, q_mean, max_iter=60):
 
 
 def continue_assembly(params, q_from, lam_from, q_to, min_step=1e-6):
-    """Follow the working-mode assembly from (q_from, lam_from) to readings `q_to` (m).
+    """
+    Follow the working-mode assembly from (q_from, lam_from) to readings `q_to` (m).
 
     Natural-parameter continuation on the straight line between the readings, with adaptive
     steps; every step must stay in the working mode. Returns lam (3,) at `q_to`; raises
@@ -309,7 +316,8 @@ def continue_assembly(params, q_from, lam_from, q_to, min_step=1e-6):
 
 
 def start_pose(params, q):
-    """Return a level pose (q (3,) m, lam (3,) rad) to continue towards readings `q` from.
+    """
+    Return a level pose (q (3,) m, lam (3,) rad) to continue towards readings `q` from.
 
     The level platform at the same mean reading when it exists; near the top of the workspace
     (where no level pose has that mean) the nearest lower level pose, in 5 mm steps up to 0.1 m.
@@ -330,7 +338,8 @@ def _assemble_by_continuation(params, q):
 
 
 def forward_kinematics(params, q, lam0=None):
-    """Solve the FDS: the working-mode assembly at encoder readings `q` (m), shape (..., 3).
+    """
+    Solve the FDS: the working-mode assembly at encoder readings `q` (m), shape (..., 3).
 
     Newton on the 3x3 closure system from the eq. 9 start (or `lam0`, rad); a result in the box
     0 < lam_i < 90 deg - gamma_i with det(df/dlam) > 0 is the working mode (DESIGN.md 2). Where
@@ -349,8 +358,9 @@ def forward_kinematics(params, q, lam0=None):
             try:
                 flat_lam[n] = _assemble_by_continuation(params, flat_q[n])
             except NoAssemblyError as error:
-                raise NoAssemblyError(f'the loop does not close in the working mode for '
-                                      f'encoder readings {flat_q[n].tolist()} m: {error}') from None
+                raise NoAssemblyError(
+                    f'the loop does not close in the working mode for encoder readings '
+                    f'{flat_q[n].tolist()} m: {error}') from None
         lam = flat_lam.reshape(q.shape)
         terms = loop_terms(params, lam, q)
     position, rotation = platform_pose(params, terms.joints)
@@ -365,7 +375,8 @@ def _plane_residuals(geom, position, rotation):
 
 
 def inverse_kinematics(params, z, psi, theta):
-    """Solve the IDS: encoder readings q (m), shape (..., 3), for a platform pose.
+    """
+    Solve the IDS: encoder readings q (m), shape (..., 3), for a platform pose.
 
     `z` platform-centre height (m), `psi`, `theta` tilt angles (rad); the dependent x, y and phi
     follow from the constraint that each spherical joint stays in its leg plane. Raises
@@ -420,7 +431,8 @@ def _inverse(params, z, psi, theta, max_iter=30):
 
 
 def closure_second_terms(terms):
-    """Return second-derivative building blocks at `terms`, each (..., 3, 3).
+    """
+    Return second-derivative building blocks at `terms`, each (..., 3, 3).
 
     `uu[m, c] = u_m . u_c` (m^2), `ru[m, c] = r_m . u_c` (m), `ew[k, c] = e_k . w_c` (m^2) with
     w_c = d^2 a_c / dlam_c^2; from them dJ[k, c]/dlam_m = 2 S[k, c] (S[k, m] uu[m, c] +

@@ -64,7 +64,8 @@ def _triple(name, values):
 
 
 class KinematicParameters:
-    """Kinematic parameters of a 3-PRS robot (radians, metres).
+    """
+    Kinematic parameters of a 3-PRS robot (radians, metres).
 
     alpha, beta: azimuths of legs 1 and 2 (leg 0 is at azimuth 0), 0 < alpha < beta < 2 pi.
     r_p: platform radius (> 0). l: leg lengths (> 0). gamma: rail inclinations from the
@@ -127,12 +128,12 @@ class KinematicParameters:
 
     @property
     def d0(self):
-        """Encoder offsets along the rails (m), shape (3,)."""
+        """Return the encoder offsets along the rails (m), shape (3,)."""
         return self._vector[9:12]
 
     @property
     def azimuths(self):
-        """Leg azimuths (0, alpha, beta) (rad), shape (3,)."""
+        """Return the leg azimuths [0, alpha, beta] (rad), shape (3,)."""
         return np.array((0.0, self._vector[0], self._vector[1]))
 
     # -- conversions ------------------------------------------------------------------------
@@ -167,7 +168,8 @@ class KinematicParameters:
     def from_dict(cls, data, source='parameters'):
         """Build parameters from a mapping in the YAML layout; `source` names it in errors."""
         if not isinstance(data, dict):
-            raise ValueError(f'{source}: expected a mapping of parameters, got {type(data).__name__}')
+            raise ValueError(
+                f'{source}: expected a mapping of parameters, got {type(data).__name__}')
         missing = [k for k in _YAML_PARAMETER_KEYS if k not in data]
         if missing:
             raise ValueError(f'{source}: missing parameter(s) {", ".join(missing)}')

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""A measurement plan: the ordered releases (released joint, locked readings) to carry out.
+"""
+A measurement plan: the ordered releases (released joint, locked readings) to carry out.
 
 YAML layout (metres)::
 

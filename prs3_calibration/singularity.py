@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Singular readings: the released joint's maximum on the working branch (DESIGN.md section 3).
+"""
+Singular readings: the released joint's maximum on the working branch (DESIGN.md section 3).
 
 With joints j, k locked, the released joint i and the platform form a 1-DOF loop whose reading
 q_i rises to a fold of the closure equations (det(df/dlam) = 0) and falls. The fold is solved
@@ -26,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prs3_calibration.kinematics import (
-    CLOSURE_TOLERANCE, closure_parameter_jacobian, closure_second_terms, continue_assembly,
+    closure_parameter_jacobian, closure_second_terms, CLOSURE_TOLERANCE, continue_assembly,
     geometry, KinematicsError, loop_terms, PAIR_SIGNS, start_pose)
 
 #: LOCKED_JOINTS[i]: the locked joints, in increasing order, when joint i is released.
@@ -48,7 +49,8 @@ def _check_release(released, q_locked):
             raise ValueError(f'released joint must be an integer in {{0, 1, 2}}, got {released}')
     released = released.astype(int)
     if np.any((released < 0) | (released > 2)):
-        raise ValueError(f'released joint must be 0, 1 or 2, got {released[(released < 0) | (released > 2)][0]}')
+        bad = released[(released < 0) | (released > 2)][0]
+        raise ValueError(f'released joint must be 0, 1 or 2, got {bad}')
     q_locked = np.asarray(q_locked, dtype=float)
     q_locked = q_locked.reshape(1, -1) if q_locked.ndim == 1 else q_locked
     if q_locked.shape != (released.size, 2):
@@ -110,7 +112,8 @@ def _null_vectors(jac):
 
 @dataclass(frozen=True)
 class Folds:
-    """Singular readings of a batch of releases, with their envelope derivatives.
+    """
+    Singular readings of a batch of releases, with their envelope derivatives.
 
     `released` (N,); `q_locked` (N, 2) m; `q_star` (N,) m, the singular readings; `lam` (N, 3)
     rad at the fold; `curvature` (N,) d^2 q_i / ds^2 along the unit-speed lam tangent (m/rad^2,
@@ -182,7 +185,8 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid,
     in_box = np.all((lam > 0.0) & (lam < np.pi / 2 - geom.gamma), axis=1)
     residual = np.max(np.abs(terms.f), axis=1)
     checks = (
-        (~np.isfinite(q_rel) | ~(residual <= CLOSURE_TOLERANCE), 'the fold solve did not converge'),
+        (~np.isfinite(q_rel) | ~(residual <= CLOSURE_TOLERANCE),
+         'the fold solve did not converge'),
         (~in_box, 'the fold lies outside the working mode'),
         (~(curvature < 0.0), 'the fold is not a maximum of the released joint'),
     )
@@ -194,7 +198,8 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid,
                 f'{reason}{context} (released joint {released[n]}, locked readings '
                 f'{q_locked[n].tolist()} m; {np.count_nonzero(failed)} of {released.size})')
         valid &= ~failed
-    dq_dk = -np.einsum('nk,nkp->np', w, closure_parameter_jacobian(params, terms)) / w_f_rel[:, None]
+    f_k = closure_parameter_jacobian(params, terms)
+    dq_dk = -np.einsum('nk,nkp->np', w, f_k) / w_f_rel[:, None]
     locked = np.array(LOCKED_JOINTS)[released]
     f_locked = np.stack([terms.jac_q[rows, :, locked[:, 0]], terms.jac_q[rows, :, locked[:, 1]]],
                         axis=2)
@@ -204,7 +209,8 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid,
 
 @dataclass(frozen=True)
 class Trace:
-    """The working branch of one release, sampled from its start up to its first fold.
+    """
+    The working branch of one release, sampled from its start up to its first fold.
 
     `lam` (M, 3) rad and `q_released` (M,) m are points on the closed-loop curve; the last point
     lies just past the fold, where dq_i/ds first turns negative. `seed_lam`, `seed_q` is the
@@ -237,7 +243,8 @@ def _assemble_start(params, released, q_locked, start):
 
 
 def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4000):
-    """Trace the working branch of a release up to its first fold (pseudo-arclength).
+    """
+    Trace the working branch of a release up to its first fold (pseudo-arclength).
 
     `released` in {0, 1, 2}; `q_locked` the two locked readings (m) in increasing joint order;
     `start` the released joint's reading at the release (m; default: the mean of the locked
@@ -308,7 +315,8 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
 
 
 def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid=False):
-    """Solve the singular readings of a batch of releases, with derivatives.
+    """
+    Solve the singular readings of a batch of releases, with derivatives.
 
     `released` (N,) in {0, 1, 2}; `q_locked` (N, 2) m in increasing joint order; `warm` an
     earlier :class:`Folds` of the same releases (e.g. for nearby parameters inside LM) whose
@@ -353,7 +361,8 @@ def _cold_fold(params, released, q_locked, start):
 
 
 def singular_reading(params, released, q_locked, start=None):
-    """Return the singular reading (m) of joint `released` with the others locked at `q_locked`.
+    """
+    Return the singular reading (m) of joint `released` with the others locked at `q_locked`.
 
     `released` in {0, 1, 2}; `q_locked` the two other encoder readings (m) in increasing joint
     order; `start` the released joint's reading at release (default: their mean). The value is
@@ -396,7 +405,8 @@ def _closes(params, q, lam0, max_iter=100, tolerance=1e-15):
 
 
 def singular_reading_bisection(params, released, q_locked, tol=1e-13, start=None):
-    """Return the singular reading (m) by the paper's method: bisection on FDS feasibility.
+    """
+    Return the singular reading (m) by the paper's method: bisection on FDS feasibility.
 
     The lower bracket is the release start (default: the mean of the locked readings); the
     upper bracket grows in steps of 1 to 4 mm until the loop no longer closes in the working
