@@ -108,10 +108,13 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
     bad_after = {}
     for index, kind in enumerate(bad_message):
         bad_after[100 * (index + 1)] = bad_after[1000 + 100 * (index + 1)] = kind
+    sent = 0
     for k in range(t.size):
         publisher.publish(joint_state(*parts[k], q[k]))
+        sent += 1
         if k in bad_after:
             publisher.publish(bad_message[bad_after[k]](k))
+            sent += 1
         if k % 50 == 49:
             # Pace at ~2 kHz so that the reliable queue never overflows.
             spin_until(ros_node, lambda: False, 0.02)
@@ -146,6 +149,7 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
         assert log.count(text) == 1, (text, log)
     assert log.count('ignoring joints not configured') == 1
     assert log.count('singular reading: joint') == len(peaks)
+    assert f'joint_states messages received: {sent},' in log      # none dropped
 
 
 @pytest.mark.parametrize('arguments, named', [

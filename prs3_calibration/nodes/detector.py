@@ -239,6 +239,13 @@ class DetectorNode(Node):
         for reading in readings:
             self._publish(reading, msg.header.frame_id)
 
+    def summary(self):
+        """Return a one-line account of the messages seen, rejected and readings published."""
+        rejected = {kind: count for kind, count in
+                    {**self.rejections, **self.detector.diagnostics}.items() if count}
+        return (f'joint_states messages received: {self.messages_received}, rejected: '
+                f'{rejected or "none"}, singular readings published: {self.readings_published}')
+
     def _publish(self, reading, frame_id):
         msg = SingularReading()
         msg.header.stamp = split_stamp(self._origin_sec, reading.stamp)
@@ -274,6 +281,7 @@ def main(args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        node.get_logger().info(node.summary())
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
