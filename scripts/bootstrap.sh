@@ -65,7 +65,6 @@ if ! "$VENV/bin/python" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11)
 then
     python=$(find_python) || die 'need CPython 3.11 with venv (the ROS 2 Jazzy wheels are cp311);'\
 ' set PYTHON=/path/to/python3.11'
-    command -v cmake >/dev/null || die 'need cmake >= 3.19 (Debian: apt-get install cmake g++)'
     say "creating $VENV with $python"
     rm -rf "$VENV"
     "$python" -m venv "$VENV"
@@ -100,6 +99,8 @@ mapfile -t msg_files < <(find msg_defs -type f -not -path 'msg_defs/build/*')
 msgs_key=$(hash_files "${msg_files[@]}")
 if ! stamp_matches msgs "$msgs_key"; then
     say 'building msg_defs/ (prs3_calibration_msgs) into .venv'
+    command -v cmake >/dev/null || die 'need cmake >= 3.19 and a C/C++ compiler'\
+' (Debian: apt-get install cmake g++)'
     # The venv is the ROS prefix: find the wheels' CMake packages and the ament index there.
     export CMAKE_PREFIX_PATH="$VENV" AMENT_PREFIX_PATH="$VENV" PATH="$VENV/bin:$PATH"
     run_logged msgs-configure cmake -S msg_defs -B "$MSGS_BUILD" \
