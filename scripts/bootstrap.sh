@@ -35,7 +35,7 @@ run_logged() {
     fi
 }
 
-# Hash of the names and contents of the given files (sorted), plus any extra strings.
+# Hash of the names and contents of the given files, in sorted order.
 hash_files() {
     local files=("$@")
     { printf '%s\n' "${files[@]}" | LC_ALL=C sort | while read -r f; do
@@ -77,19 +77,25 @@ done
 PY="$VENV/bin/python"
 
 # --- 2. pinned packages -----------------------------------------------------------------------
+# Install into the venv with uv when it is there (seconds), else with the venv's pip.
+venv_install() {
+    if [ -x "$VENV/bin/uv" ]; then
+        "$VENV/bin/uv" pip install --python "$PY" "$@"
+    else
+        "$PY" -m pip install "$@"
+    fi
+}
+
 deps_key=$(hash_files "$REQ"/*.txt)
 if ! stamp_matches deps "$deps_key"; then
     say 'installing pinned packages (requirements/)'
     rm -f "$STAMPS/msgs" "$STAMPS/package"   # both depend on what is installed here
-    constraints=(-c "$REQ/ros-jazzy-constraints.txt" -c "$REQ/python-constraints.txt")
     mkdir -p "$LOGS"
-    if "$PY" -m pip install -r "$REQ/bootstrap.txt" >"$LOGS/uv-install.log" 2>&1; then
-        run_logged deps "$VENV/bin/uv" pip install --python "$PY" \
-            -r "$REQ/requirements.txt" "${constraints[@]}"
-    else
-        say 'could not install uv; falling back to pip (slower)'
-        run_logged deps "$PY" -m pip install -r "$REQ/requirements.txt" "${constraints[@]}"
+    if ! "$PY" -m pip install -r "$REQ/bootstrap.txt" >"$LOGS/uv-install.log" 2>&1; then
+        say "could not install uv (see $LOGS/uv-install.log); falling back to pip (slower)"
     fi
+    run_logged deps venv_install -r "$REQ/requirements.txt" \
+        -c "$REQ/ros-jazzy-constraints.txt" -c "$REQ/python-constraints.txt"
     run_logged pip-check "$PY" -m pip check
     write_stamp deps "$deps_key"
 fi
@@ -116,12 +122,7 @@ package_key=$(hash_files setup.py setup.cfg)
 if ! stamp_matches package "$package_key"; then
     say 'installing prs3_calibration (editable) into .venv'
     # No build isolation: build with the pinned setuptools, offline, in seconds.
-    if [ -x "$VENV/bin/uv" ]; then
-        run_logged package "$VENV/bin/uv" pip install --python "$PY" --no-deps \
-            --no-build-isolation --editable "$ROOT"
-    else
-        run_logged package "$PY" -m pip install --no-deps --no-build-isolation --editable "$ROOT"
-    fi
+    run_logged package venv_install --no-deps --no-build-isolation --editable "$ROOT"
     run_logged pip-check "$PY" -m pip check
     write_stamp package "$package_key"
 fi
@@ -133,7 +134,6 @@ link() {   # link TARGET NAME: make NAME a symbolic link to TARGET unless it alr
     mkdir -p "$(dirname "$2")"
     ln -sfn "$1" "$2"
 }
-mkdir -p config   # git keeps no empty folder; config/ holds the YAML files once they exist
 share="$VENV/share/prs3_calibration"
 index="$VENV/share/ament_index/resource_index/packages"
 link "$ROOT/resource/prs3_calibration" "$index/prs3_calibration"
