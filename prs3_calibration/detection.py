@@ -79,6 +79,9 @@ EVENT_KINDS = (
     'rejected_fit_rms',
 )
 
+# Most re-centrings of the final fit window on the fitted vertex.
+MAX_RECENTRING = 3
+
 _SETTLING = 'settling'
 _REST = 'rest'
 _RELEASING = 'releasing'
@@ -391,6 +394,8 @@ class SingularityDetector:
         data = self._samples()
         t = data[:, 0]
         y = data[:, 1 + self._released]
+        if t[0] > self._peak_stamp:
+            return self._abandon('rejected_history_too_short', stamp, q)
         peak = int(np.searchsorted(t, self._peak_stamp))
         low_side = np.nonzero(y[:peak] < self._peak_value - self.fit_drop)[0]
         high_side = np.nonzero(y[peak:] < self._peak_value - self.fit_drop)[0]
@@ -412,6 +417,7 @@ class SingularityDetector:
         half_width = max(half_width, 0.5 * self.min_fit_samples * sample_interval)
         self._fit_centre = vertex_time
         self._fit_half_width = half_width
+        self._recentred = 0
         self._state = _CONFIRMING
         if stamp >= vertex_time + half_width:
             return self._finish(stamp, q)
@@ -424,7 +430,7 @@ class SingularityDetector:
         released = self._released
         centre = self._fit_centre
         half_width = self._fit_half_width
-        for _ in range(3):
+        while True:
             if t[0] > centre - half_width:
                 return self._abandon('rejected_history_too_short', stamp, q)
             inside = np.abs(t - centre) <= half_width
@@ -435,11 +441,16 @@ class SingularityDetector:
             if fit is None:
                 return self._abandon('rejected_not_a_maximum', stamp, q)
             vertex_time, vertex_value, _, rms = fit
-            shift = vertex_time - centre
-            # Re-centre on the vertex while it is off-centre and the samples allow it.
-            if abs(shift) <= 0.05 * half_width or vertex_time + half_width > stamp:
+            # Re-centre on the vertex (a symmetric window is what makes the fit unbiased),
+            # at most MAX_RECENTRING times; wait for samples when the new window needs them.
+            if abs(vertex_time - centre) <= 0.05 * half_width:
                 break
-            centre = vertex_time
+            if self._recentred >= MAX_RECENTRING:
+                break
+            self._recentred += 1
+            centre = self._fit_centre = vertex_time
+            if centre + half_width > stamp:
+                return []
         if abs(vertex_time - centre) > 0.5 * half_width:
             return self._abandon('rejected_vertex_outside_window', stamp, q)
         if rms > self.max_fit_rms:
