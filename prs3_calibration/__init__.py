@@ -19,11 +19,17 @@ The core (everything but :mod:`prs3_calibration.nodes`) is pure numpy/scipy and 
 rclpy.
 """
 
+from prs3_calibration.calibration import (
+    calibrate, CalibrationError, CalibrationResult, HeightReference, load_references, Reading)
 from prs3_calibration.detection import DetectedReading, SingularityDetector
 from prs3_calibration.kinematics import (
     Assembly, forward_kinematics, inverse_kinematics, KinematicsError, NoAssemblyError,
     UnreachablePoseError)
 from prs3_calibration.model import KinematicParameters, PARAMETER_NAMES
+from prs3_calibration.plan import Plan
+from prs3_calibration.planning import (
+    AccuracyPrediction, candidate_configurations, grid_plan, optimal_plan, paper_plan, PoseError,
+    predict_accuracy, validate)
 from prs3_calibration.singularity import (
     Folds, NoSingularityError, singular_reading, singular_reading_bisection,
     singular_reading_derivatives, solve_folds, trace_release)
@@ -31,9 +37,11 @@ from prs3_calibration.singularity import (
 __version__ = '0.1.0'
 
 __all__ = [
-    'Assembly', 'Folds', 'forward_kinematics', 'inverse_kinematics', 'KinematicParameters',
-    'KinematicsError', 'NoAssemblyError', 'NoSingularityError', 'PARAMETER_NAMES',
-    'singular_reading', 'singular_reading_bisection', 'singular_reading_derivatives',
-    'solve_folds', 'trace_release', 'UnreachablePoseError',
-    'DetectedReading', 'SingularityDetector',
+    'AccuracyPrediction', 'Assembly', 'calibrate', 'CalibrationError', 'CalibrationResult',
+    'candidate_configurations', 'DetectedReading', 'Folds', 'forward_kinematics', 'grid_plan',
+    'HeightReference', 'inverse_kinematics', 'KinematicParameters', 'KinematicsError',
+    'load_references', 'NoAssemblyError', 'NoSingularityError', 'optimal_plan', 'paper_plan',
+    'PARAMETER_NAMES', 'Plan', 'PoseError', 'predict_accuracy', 'Reading', 'singular_reading',
+    'singular_reading_bisection', 'singular_reading_derivatives', 'SingularityDetector',
+    'solve_folds', 'trace_release', 'UnreachablePoseError', 'validate',
 ]

@@ -303,7 +303,7 @@ def continue_assembly(params, q_from, lam_from, q_to, min_step=1e-6):
     while t < 1.0:
         t_next = min(1.0, t + dt)
         q = q_from + t_next * (q_to - q_from)
-        lam_next, ok = solve_closure(params, q, lam)
+        lam_next, ok = solve_closure(params, q, lam, max_iter=12)
         if ok and in_working_mode(params, lam_next, loop_terms(params, lam_next, q).jac_lam):
             t, lam = t_next, lam_next
             dt = min(0.5, dt * 2.0)
@@ -337,32 +337,48 @@ def _assemble_by_continuation(params, q):
     return continue_assembly(params, level, lam, q)
 
 
-def forward_kinematics(params, q, lam0=None):
+def assemble(params, q, lam0=None, continuation=True):
     """
-    Solve the FDS: the working-mode assembly at encoder readings `q` (m), shape (..., 3).
+    Return (lam (..., 3) rad, ok (...) mask): working-mode assemblies at readings q (m).
 
-    Newton on the 3x3 closure system from the eq. 9 start (or `lam0`, rad); a result in the box
-    0 < lam_i < 90 deg - gamma_i with det(df/dlam) > 0 is the working mode (DESIGN.md 2). Where
-    Newton misses it (far from the eq. 9 start, e.g. strongly tilted or asymmetric robots) the
-    assembly is continued from the level pose instead. Raises NoAssemblyError when the loop
-    cannot close in the working mode.
+    Newton on the 3x3 closure system from the eq. 9 start (or `lam0`); a result in the box
+    0 < lam_i < 90 deg - gamma_i with det(df/dlam) > 0 is the working mode (DESIGN.md 2). With
+    `continuation`, entries Newton misses (far from the start, e.g. strongly tilted or
+    asymmetric robots) are continued from a level pose instead. Never raises for a loop that
+    does not close: `ok` is False there.
     """
     q = _check_readings(q)
     start = level_start(params, q) if lam0 is None else lam0
     lam, converged = solve_closure(params, q, start)
-    terms = loop_terms(params, lam, q)
-    working = converged & in_working_mode(params, lam, terms.jac_lam)
-    if not np.all(working):
+    ok = converged & in_working_mode(params, lam, loop_terms(params, lam, q).jac_lam)
+    if continuation and not np.all(ok):
         flat_q, flat_lam = q.reshape(-1, 3), lam.reshape(-1, 3).copy()
-        for n in np.flatnonzero(~working.reshape(-1)):
+        flat_ok = ok.reshape(-1).copy()
+        for n in np.flatnonzero(~flat_ok):
             try:
                 flat_lam[n] = _assemble_by_continuation(params, flat_q[n])
-            except NoAssemblyError as error:
-                raise NoAssemblyError(
-                    f'the loop does not close in the working mode for encoder readings '
-                    f'{flat_q[n].tolist()} m: {error}') from None
-        lam = flat_lam.reshape(q.shape)
-        terms = loop_terms(params, lam, q)
+                flat_ok[n] = True
+            except NoAssemblyError:
+                pass
+        lam, ok = flat_lam.reshape(q.shape), flat_ok.reshape(q.shape[:-1])
+    return lam, ok
+
+
+def forward_kinematics(params, q, lam0=None):
+    """
+    Solve the FDS: the working-mode assembly at encoder readings `q` (m), shape (..., 3).
+
+    See :func:`assemble` for the method. Raises NoAssemblyError when the loop cannot close in
+    the working mode.
+    """
+    q = _check_readings(q)
+    lam, ok = assemble(params, q, lam0)
+    if not np.all(ok):
+        bad = np.atleast_2d(q.reshape(-1, 3))[np.flatnonzero(~ok.reshape(-1))[0]]
+        raise NoAssemblyError(f'the loop does not close in the working mode for encoder '
+                              f'readings {bad.tolist()} m ({np.count_nonzero(~ok)} of '
+                              f'{ok.size} configurations)')
+    terms = loop_terms(params, lam, q)
     position, rotation = platform_pose(params, terms.joints)
     return Assembly(q, lam, terms.joints, position, rotation)
 

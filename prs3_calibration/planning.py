@@ -1,0 +1,389 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Measurement plans and the accuracy they promise, before the robot moves (DESIGN.md 4).
+
+Candidates are releases (released joint, two locked readings) over the feasible band that stay
+feasible when the parameters vary by a few mm / tenths of a degree. Plans: the paper's (3 joints
+x 4 equal levels), a regular grid, and a greedy optimal plan that minimises the predicted RMS
+platform position error over the working space. `validate` measures that error for a
+calibrated model against the true robot.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from prs3_calibration.calibration import height_and_gradient
+from prs3_calibration.kinematics import assemble, forward_kinematics, inverse_kinematics
+from prs3_calibration.kinematics import KinematicsError
+from prs3_calibration.model import ANGLE_PARAMETERS, KinematicParameters, parameter_index
+from prs3_calibration.model import PARAMETER_NAMES
+from prs3_calibration.plan import Plan
+from prs3_calibration.singularity import full_readings, solve_folds
+
+#: Locked encoder levels (m) of the nominal robot's working space (DESIGN.md section 6).
+LOCK_BAND = (0.22, 0.31)
+#: Band (m) searched for candidate locked readings; feasibility screening trims it.
+CANDIDATE_BAND = (0.20, 0.34)
+#: Lattice step (m) of the candidate locked readings.
+CANDIDATE_STEP = 0.0075
+#: Parameter variation under which candidates must stay feasible (m, rad).
+VARIATION = (3e-3, math.radians(0.5))
+#: Margin (rad) every leg angle keeps from the working-mode bounds at start and fold.
+ANGLE_MARGIN = math.radians(0.5)
+
+
+def _perturbations(params, count, seed, variation=VARIATION):
+    """Return `count` parameter sets within +-variation of `params` (corners included)."""
+    rng = np.random.default_rng(seed)
+    scale = np.array([variation[1] if n in ANGLE_PARAMETERS else variation[0]
+                      for n in PARAMETER_NAMES])
+    signs = rng.choice([-1.0, 1.0], size=(count, 12))
+    out = []
+    for s in signs:
+        try:
+            out.append(KinematicParameters.from_vector(params.as_vector() + s * scale))
+        except ValueError:
+            continue
+    return out
+
+
+def _margins_ok(params, lam):
+    upper = np.pi / 2 - params.gamma - ANGLE_MARGIN
+    return np.all((lam > ANGLE_MARGIN) & (lam < upper), axis=-1)
+
+
+def _feasible(params, released, q_locked, variations, seed):
+    """Return a mask of releases feasible for `params` and all its perturbations."""
+    starts = full_readings(released, q_locked, q_locked.mean(axis=1))
+    start_lam, assembled = assemble(params, starts)
+    index = np.flatnonzero(assembled & _margins_ok(params, start_lam))
+    folds = solve_folds(params, released[index], q_locked[index], allow_invalid=True)
+    keep = folds.valid & _margins_ok(params, folds.lam)
+    index, folds = index[keep], _subset(folds, keep)
+    for robot in _perturbations(params, variations, seed):
+        warm = solve_folds(robot, released[index], q_locked[index], allow_invalid=True,
+                           warm=folds)
+        lam, assembled = assemble(robot, starts[index], lam0=start_lam[index],
+                                  continuation=False)
+        keep = (warm.valid & _margins_ok(robot, warm.lam) & assembled
+                & _margins_ok(robot, lam))
+        index, folds = index[keep], _subset(folds, keep)
+    ok = np.zeros(released.size, dtype=bool)
+    ok[index] = True
+    return ok
+
+
+def _subset(folds, mask):
+    return type(folds)(*(getattr(folds, name)[mask] for name in folds.__dataclass_fields__))
+
+
+def candidate_configurations(params, band=CANDIDATE_BAND, step=CANDIDATE_STEP, variations=8,
+                             seed=0):
+    """
+    Return the feasible candidate releases as a :class:`Plan`.
+
+    Both locked readings run over `band` (m) in `step` (m), equal and different levels, for
+    each released joint. A candidate is kept when its release starts in the working mode and
+    reaches a valid fold with every leg angle ANGLE_MARGIN away from the working-mode bounds,
+    for `params` and for `variations` random corner perturbations of VARIATION.
+    """
+    levels = np.arange(band[0], band[1] + 1e-9, step)
+    pairs = np.array([(a, b) for a in levels for b in levels])
+    released = np.repeat(np.arange(3), len(pairs))
+    q_locked = np.tile(pairs, (3, 1))
+    ok = _feasible(params, released, q_locked, variations, seed)
+    return Plan(released[ok], q_locked[ok])
+
+
+def paper_plan(params, levels=4, band=LOCK_BAND):
+    """Return the paper's plan: each joint released with both others at `levels` equal levels."""
+    values = np.linspace(band[0], band[1], levels)
+    released = np.repeat(np.arange(3), levels)
+    q_locked = np.tile(np.column_stack([values, values]), (3, 1))
+    ok = solve_folds(params, released, q_locked, allow_invalid=True).valid
+    if not np.all(ok):
+        raise ValueError(f'paper plan levels {values.tolist()} m are not all feasible')
+    return Plan(released, q_locked)
+
+
+def grid_plan(candidates, count):
+    """
+    Return a regular grid of about `count` releases drawn from `candidates`.
+
+    Per released joint, an m x m lattice (m = round(sqrt(count / 3))) over the candidates'
+    locked-reading range, each lattice point replaced by its nearest distinct candidate.
+    """
+    side = max(2, int(round(math.sqrt(count / 3.0))))
+    chosen = []
+    for joint in range(3):
+        index = np.flatnonzero(candidates.released == joint)
+        pairs = candidates.q_locked[index]
+        lo, hi = pairs.min(axis=0), pairs.max(axis=0)
+        lattice = [(a, b) for a in np.linspace(lo[0], hi[0], side)
+                   for b in np.linspace(lo[1], hi[1], side)]
+        free = set(range(len(index)))
+        for point in lattice:
+            order = np.argsort(np.linalg.norm(pairs - point, axis=1))
+            pick = next(int(i) for i in order if int(i) in free)
+            free.discard(pick)
+            chosen.append(index[pick])
+    return candidates.take(chosen)
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """
+    A random set of working-space configurations with the pose sensitivities there.
+
+    `q` (M, 3) m; `position_jacobian` (M, 3, 12) d(platform centre)/dk; `rotation_jacobian`
+    (M, 3, 12) d(rotation vector)/dk, at fixed encoder readings (DESIGN order).
+    """
+
+    q: np.ndarray
+    position_jacobian: np.ndarray
+    rotation_jacobian: np.ndarray
+
+
+def workspace(params, count=200, band=LOCK_BAND, seed=0, step=1e-7):
+    """Return a :class:`Workspace` of `count` random configurations with readings in `band`."""
+    rng = np.random.default_rng(seed)
+    q = np.zeros((0, 3))
+    while len(q) < count:
+        trial = rng.uniform(band[0], band[1], size=(4 * count, 3))
+        lam, ok = assemble(params, trial, continuation=False)
+        q = np.vstack([q, trial[ok & _margins_ok(params, lam)]])
+    q = q[:count]
+    base = forward_kinematics(params, q)
+    position_jac = np.empty((count, 3, 12))
+    rotation_jac = np.empty((count, 3, 12))
+    k = params.as_vector()
+    for i in range(12):
+        dk = np.zeros(12)
+        dk[i] = step
+        plus = forward_kinematics(KinematicParameters.from_vector(k + dk), q, lam0=base.lam)
+        minus = forward_kinematics(KinematicParameters.from_vector(k - dk), q, lam0=base.lam)
+        position_jac[:, :, i] = (plus.position - minus.position) / (2 * step)
+        rotation_jac[:, :, i] = _rotation_vector(
+            plus.rotation @ np.swapaxes(minus.rotation, -1, -2)) / (2 * step)
+    return Workspace(q, position_jac, rotation_jac)
+
+
+def _rotation_vector(rotation):
+    """Return the rotation vectors (..., 3) (rad) of rotation matrices (..., 3, 3)."""
+    cos = np.clip((np.trace(rotation, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    axis = np.stack([rotation[..., 2, 1] - rotation[..., 1, 2],
+                     rotation[..., 0, 2] - rotation[..., 2, 0],
+                     rotation[..., 1, 0] - rotation[..., 0, 1]], axis=-1)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        factor = np.where(angle > 1e-12, angle / (2.0 * np.sin(angle)), 0.5)
+    return axis * factor[..., None]
+
+
+def _observation_rows(params, plan, noise_std, priors, references):
+    """Return the weighted Jacobian rows (rows, 12) of a plan's readings, priors, references."""
+    folds = solve_folds(params, plan.released, plan.q_locked)
+    scale = noise_std * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
+    rows = [folds.dq_dk / scale[:, None]]
+    for name, (_, std) in (priors or {}).items():
+        unit = np.zeros((1, 12))
+        unit[0, parameter_index(name)] = 1.0 / std
+        rows.append(unit)
+    k = params.as_vector()
+    for reference in references:
+        rows.append(height_and_gradient(k, reference.q)[1][None, :] / reference.std)
+    return np.vstack(rows)
+
+
+@dataclass(frozen=True)
+class AccuracyPrediction:
+    """
+    Predicted accuracy of a plan (m, rad; 12-vectors in DESIGN order, 0 where fixed).
+
+    `position_rms` RMS platform-centre error over the working space; `position_rms_relative`
+    the same with the common vertical offset removed; `orientation_rms` RMS rotation error.
+    """
+
+    std_dev: np.ndarray
+    covariance: np.ndarray
+    condition_number: float
+    position_rms: float
+    position_rms_relative: float
+    orientation_rms: float
+
+
+def _free_indices(fixed):
+    fixed_index = {parameter_index(n) for n in fixed}
+    return np.array([i for i in range(12) if i not in fixed_index])
+
+
+def _pose_weights(space, free):
+    """Return (W_abs, W_rel, W_rot) (p, p): mean squared pose error = trace(W Cov)."""
+    pj = space.position_jacobian[:, :, free]
+    relative = pj.copy()
+    relative[:, 2, :] -= pj[:, 2, :].mean(axis=0)
+    rj = space.rotation_jacobian[:, :, free]
+    count = pj.shape[0]
+
+    def weight(jac):
+        return np.einsum('mxi,mxj->ij', jac, jac) / count
+    return weight(pj), weight(relative), weight(rj)
+
+
+def predict_accuracy(plan, params, noise_std, fixed=(), priors=None, references=(),
+                     space=None):
+    """
+    Predict the parameter std devs and the RMS pose error a plan will reach.
+
+    `noise_std` encoder noise (m); `fixed`, `priors`, `references` as in calibrate(); `space`
+    a :class:`Workspace` (default: 200 random configurations of `params`). Linearised at
+    `params`: the pose error of the calibrated model at readings q is -dFDS/dk dk.
+    """
+    free = _free_indices(fixed)
+    rows = _observation_rows(params, plan, noise_std, priors, references)[:, free]
+    information = rows.T @ rows
+    norms = np.linalg.norm(rows, axis=0)
+    singular = np.linalg.svd(rows / norms, compute_uv=False)
+    condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else math.inf
+    covariance = np.zeros((12, 12))
+    covariance[np.ix_(free, free)] = np.linalg.pinv(information)
+    space = workspace(params) if space is None else space
+    w_abs, w_rel, w_rot = _pose_weights(space, free)
+    cov = covariance[np.ix_(free, free)]
+    return AccuracyPrediction(
+        std_dev=np.sqrt(np.diag(covariance)), covariance=covariance, condition_number=condition,
+        position_rms=float(np.sqrt(np.trace(w_abs @ cov))),
+        position_rms_relative=float(np.sqrt(np.trace(w_rel @ cov))),
+        orientation_rms=float(np.sqrt(np.trace(w_rot @ cov))))
+
+
+def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, references=(),
+                 candidates=None, criterion='pose', space=None, max_exchange_passes=10):
+    """
+    Return a greedy optimal plan of `count` releases chosen from `candidates`.
+
+    `criterion` 'pose' adds, one at a time, the candidate that most reduces the predicted RMS
+    platform position error (trace(W Cov), Sherman-Morrison updates); 'd-optimal' the one that
+    most increases det(information); exchange passes (Fedorov) then swap picks for better
+    candidates until none helps. Candidates may repeat. The search starts from a weak prior
+    (VARIATION) so the first picks are defined; the returned plan is sorted by released joint
+    and locked readings, an easy order to run.
+    """
+    if criterion not in ('pose', 'd-optimal'):
+        raise ValueError(f"criterion must be 'pose' or 'd-optimal', got {criterion!r}")
+    candidates = candidate_configurations(params) if candidates is None else candidates
+    space = workspace(params) if space is None else space
+    free = _free_indices(fixed)
+    rows = _observation_rows(params, candidates, noise_std, None, ())[:, free]
+    extra = _observation_rows(params, Plan(np.zeros(0, int), np.zeros((0, 2))), noise_std,
+                              priors, references)[:, free] if (priors or references) else None
+    weak = np.array([VARIATION[1] if PARAMETER_NAMES[i] in ANGLE_PARAMETERS else VARIATION[0]
+                     for i in free])
+    information = np.diag(1.0 / weak ** 2)
+    if extra is not None:
+        information += extra.T @ extra
+    cov = np.linalg.inv(information)
+    weight = _pose_weights(space, free)[0]
+
+    def gains(cov):
+        a = cov @ rows.T                                   # (p, C)
+        denominator = 1.0 + np.einsum('cp,pc->c', rows, a)
+        if criterion == 'pose':
+            return np.einsum('pc,pq,qc->c', a, weight, a) / denominator, a, denominator
+        return denominator, a, denominator
+
+    def score(cov):
+        return float(np.trace(weight @ cov)) if criterion == 'pose' else -np.linalg.slogdet(
+            np.linalg.inv(cov))[1]
+
+    picks = []
+    for _ in range(count):
+        gain, a, denominator = gains(cov)
+        best = int(np.argmax(gain))
+        picks.append(best)
+        cov = cov - np.outer(a[:, best], a[:, best]) / denominator[best]
+    # Exchange passes (Fedorov): swap a pick for a better candidate while the criterion drops.
+    for _ in range(max_exchange_passes):
+        improved = False
+        for slot in range(count):
+            row = rows[picks[slot]]
+            a_out = cov @ row
+            cov_without = cov + np.outer(a_out, a_out) / (1.0 - row @ a_out)
+            gain, a, denominator = gains(cov_without)
+            best = int(np.argmax(gain))
+            if best == picks[slot]:
+                continue
+            trial = cov_without - np.outer(a[:, best], a[:, best]) / denominator[best]
+            if score(trial) < score(cov) * (1.0 - 1e-9):
+                picks[slot], cov, improved = best, trial, True
+        if not improved:
+            break
+    picks = sorted(picks, key=lambda i: (candidates.released[i], *candidates.q_locked[i]))
+    return candidates.take(picks)
+
+
+@dataclass(frozen=True)
+class PoseError:
+    """
+    Pose error of a calibrated model against the true robot over a working-space set.
+
+    Positions in m, orientations in rad. `*_relative` with the common vertical offset (the
+    mean z error, `vertical_offset`) removed. `poses` the number of poses compared.
+    """
+
+    rms_position: float
+    max_position: float
+    rms_orientation: float
+    max_orientation: float
+    rms_position_relative: float
+    max_position_relative: float
+    vertical_offset: float
+    poses: int
+
+
+def validate(params_hat, params_true, count=300, band=LOCK_BAND, seed=0):
+    """
+    Return the :class:`PoseError` of the model `params_hat` on the robot `params_true`.
+
+    Target poses are the true robot's poses at random readings in `band`; the controller
+    commands q = IDS(params_hat, target) and the robot reaches FDS(params_true, q). Poses the
+    model or the robot cannot reach are left out (`poses` counts the rest).
+    """
+    rng = np.random.default_rng(seed)
+    errors_p, errors_r = [], []
+    for triple in rng.uniform(band[0], band[1], size=(count, 3)):
+        try:
+            target = forward_kinematics(params_true, triple)
+            psi, theta = target.tilt
+            command = inverse_kinematics(params_hat, target.position[2], psi, theta)
+            actual = forward_kinematics(params_true, command)
+        except KinematicsError:
+            continue
+        errors_p.append(actual.position - target.position)
+        errors_r.append(_rotation_vector(actual.rotation @ target.rotation.T))
+    if not errors_p:
+        raise ValueError('no pose of the working-space set is reachable by both models')
+    ep, er = np.array(errors_p), np.array(errors_r)
+    offset = float(ep[:, 2].mean())
+    relative = ep.copy()
+    relative[:, 2] -= offset
+    norm_p, norm_r, norm_rel = (np.linalg.norm(e, axis=1) for e in (ep, er, relative))
+    return PoseError(
+        rms_position=float(np.sqrt(np.mean(norm_p ** 2))), max_position=float(norm_p.max()),
+        rms_orientation=float(np.sqrt(np.mean(norm_r ** 2))), max_orientation=float(norm_r.max()),
+        rms_position_relative=float(np.sqrt(np.mean(norm_rel ** 2))),
+        max_position_relative=float(norm_rel.max()), vertical_offset=offset, poses=len(ep))
