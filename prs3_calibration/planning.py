@@ -101,7 +101,7 @@ def candidate_configurations(params, band=CANDIDATE_BAND, step=CANDIDATE_STEP, v
     reaches a valid fold with every leg angle ANGLE_MARGIN away from the working-mode bounds,
     for `params` and for `variations` random corner perturbations of VARIATION.
     """
-    levels = np.arange(band[0], band[1] + 1e-9, step)
+    levels = np.round(np.arange(band[0], band[1] + 1e-9, step), 9)  # readable plan files
     pairs = np.array([(a, b) for a in levels for b in levels])
     released = np.repeat(np.arange(3), len(pairs))
     q_locked = np.tile(pairs, (3, 1))
