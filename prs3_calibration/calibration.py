@@ -37,7 +37,7 @@ import yaml
 UNKNOWN_NOISE_SCALE = 1e-6
 #: Condition number (column-scaled weighted Jacobian) above which a result carries a warning.
 CONDITION_WARNING = 1e4
-#: |normalised residual| above which a reading is reported as not reproducible.
+#: |studentised residual| above which a reading is reported as not reproducible.
 OUTLIER_SIGMA = 6.0
 #: Prior standard deviation (m) below which a prior on a d0 counts as a homing reference.
 HOMING_PRIOR_STD = 1e-5
@@ -48,7 +48,7 @@ class CalibrationError(ValueError):
     """The calibration cannot be run on these inputs; the message says why."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Reading:
     """
     One singular reading: `released` joint (0, 1, 2) and all three encoder readings `q` (m).
@@ -77,6 +77,13 @@ class Reading:
         q.setflags(write=False)
         object.__setattr__(self, 'released', int(released))
         object.__setattr__(self, 'q', q)
+
+    def __eq__(self, other):
+        if not isinstance(other, Reading):
+            return NotImplemented
+        return self.released == other.released and bool(np.array_equal(self.q, other.q))
+
+    __hash__ = None
 
     @property
     def q_locked(self):
@@ -395,13 +402,13 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     if not success:
         message = f'Levenberg-Marquardt did not converge: {message}'
     if problem.errors_in_variables:
-        normalised = residual[:len(readings)]
-        outliers = np.flatnonzero(np.abs(normalised) > OUTLIER_SIGMA)
-        if outliers.size:
+        suspects = _suspect_readings(residual, jac, len(readings))
+        if suspects:
             success = False
-            message = (f'readings {outliers.tolist()} cannot be reproduced by the model near '
-                       f'the initial parameters (|residual| > {OUTLIER_SIGMA:g} sigma; largest '
-                       f'{np.max(np.abs(differences[outliers])):.3g} m)')
+            worst = ', '.join(f'{differences[i] * 1e6:+.1f} um' for i in suspects)
+            message = (f'readings {suspects} cannot be reproduced by the model near the initial '
+                       f'parameters (studentised residual > {OUTLIER_SIGMA:g} sigma: {worst}); '
+                       'remove or re-measure them')
     return CalibrationResult(
         parameters=params, std_dev=std_dev, covariance=covariance, correlation=correlation,
         condition_number=condition, weak_direction=weak,
@@ -409,6 +416,20 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
         iterations=problem.iteration, success=success, message=message, reference=reference,
         free=free, readings_used=len(readings), warnings=warnings,
         cost_history=list(problem.cost_history))
+
+
+def _suspect_readings(residual, jac, count, most=5):
+    """
+    Return up to `most` reading indices whose studentised residual exceeds OUTLIER_SIGMA.
+
+    Studentising (r_i / sqrt(1 - h_ii), h the hat matrix) keeps a gross error from hiding
+    behind the fit it has dragged along; the worst comes first.
+    """
+    q, _ = np.linalg.qr(jac)
+    leverage = np.clip(np.sum(q ** 2, axis=1), 0.0, 1.0 - 1e-12)
+    studentised = np.abs(residual / np.sqrt(1.0 - leverage))[:count]
+    order = np.argsort(-studentised)
+    return [int(i) for i in order[:most] if studentised[i] > OUTLIER_SIGMA]
 
 
 def load_references(path):

@@ -1,0 +1,223 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Tests of calibrate(): exact recovery, fixed parameters, priors, references, failures."""
+
+import numpy as np
+from prs3_calibration import (
+    calibrate, CalibrationError, candidate_configurations, forward_kinematics, grid_plan,
+    HeightReference, KinematicParameters, load_references, paper_plan, PARAMETER_NAMES, Plan,
+    Reading)
+import pytest
+from robots import ASYMMETRIC, perturbed, readings_of
+
+NOMINAL = KinematicParameters.nominal()
+BASES = {'nominal': NOMINAL, 'asymmetric': ASYMMETRIC}
+
+
+@pytest.fixture(scope='module')
+def unequal_plans():
+    """Return a 75-release grid plan with unequal locks over the feasible band, per base."""
+    return {name: grid_plan(candidate_configurations(base, step=0.015), 75)
+            for name, base in BASES.items()}
+
+
+@pytest.mark.parametrize('base_name', sorted(BASES))
+@pytest.mark.parametrize('plan_name', ['paper', 'unequal-75'])
+def test_noise_free_readings_recover_every_parameter(base_name, plan_name, unequal_plans):
+    base = BASES[base_name]
+    true = perturbed(base)
+    plan = paper_plan(base) if plan_name == 'paper' else unequal_plans[base_name]
+    assert plan_name == 'paper' or np.any(plan.q_locked[:, 0] != plan.q_locked[:, 1])
+    result = calibrate(readings_of(true, plan), base)
+    assert result.success, result.message
+    error = np.abs(result.parameters.as_vector() - true.as_vector())
+    assert np.max(error) <= 1e-10, dict(zip(PARAMETER_NAMES, error))
+    assert result.rms_residual <= 1e-12
+    assert result.readings_used == len(plan)
+
+
+def test_fixed_parameter_is_held_and_the_rest_recovered(unequal_plans):
+    true = perturbed(NOMINAL)
+    initial = NOMINAL.replace(d01=true.d0[0], gamma2=true.gamma[1])
+    result = calibrate(readings_of(true, unequal_plans['nominal']), initial,
+                       fixed=('d01', 'gamma2'))
+    assert result.parameters.d0[0] == initial.d0[0]
+    assert result.parameters.gamma[1] == initial.gamma[1]
+    assert result.std_dev[PARAMETER_NAMES.index('d01')] == 0.0
+    assert result.free == tuple(n for n in PARAMETER_NAMES if n not in ('d01', 'gamma2'))
+    assert result.reference == 'fixed d0'
+    assert np.max(np.abs(result.parameters.as_vector() - true.as_vector())) <= 1e-10
+
+
+def test_a_tight_prior_pins_its_parameter(unequal_plans):
+    true = perturbed(NOMINAL)
+    rng = np.random.default_rng(3)
+    readings = readings_of(true, unequal_plans['nominal'], 1e-6, rng)
+    pinned = true.d0[1] + 5e-4       # deliberately wrong by 0.5 mm, held within 1e-8 m
+    result = calibrate(readings, NOMINAL, priors={'d02': (pinned, 1e-8)}, noise_std=1e-6)
+    assert abs(result.parameters.d0[1] - pinned) <= 5e-8
+    assert result.std_dev[PARAMETER_NAMES.index('d02')] <= 1e-8
+    assert result.reference == 'prior d0'
+    loose = calibrate(readings, NOMINAL, priors={'d02': (pinned, 1.0)}, noise_std=1e-6)
+    assert abs(loose.parameters.d0[1] - pinned) > 1e-4   # a loose prior does not pin it
+
+
+def test_height_reference_fixes_the_absolute_height(unequal_plans):
+    true = perturbed(NOMINAL)
+    plan = unequal_plans['nominal']
+    rng = np.random.default_rng(5)
+    readings = readings_of(true, plan, 1e-6, rng)
+    q_ref = np.array([0.26, 0.26, 0.26])
+    z_true = float(forward_kinematics(true, q_ref).position[2])
+    without = calibrate(readings, NOMINAL, noise_std=1e-6)
+    with_ref = calibrate(readings, NOMINAL, noise_std=1e-6,
+                         references=[HeightReference(q_ref, z_true + 1e-6 * rng.normal(), 1e-6)])
+    assert with_ref.reference == 'height reference' and without.reference == 'none'
+    assert any('no absolute reference' in w for w in without.warnings)
+    assert not any('no absolute reference' in w for w in with_ref.warnings)
+    d0 = [PARAMETER_NAMES.index(n) for n in ('d01', 'd02', 'd03')]
+    assert np.all(with_ref.std_dev[d0] < without.std_dev[d0] / 10)
+    z_hat = float(forward_kinematics(with_ref.parameters, q_ref).position[2])
+    assert abs(z_hat - z_true) < 5e-6
+
+
+def test_progress_is_reported_every_iteration(unequal_plans):
+    true = perturbed(NOMINAL)
+    calls = []
+    result = calibrate(readings_of(true, paper_plan(NOMINAL)), NOMINAL,
+                       progress=lambda *args: calls.append(args))
+    assert [c[0] for c in calls] == list(range(1, result.iterations + 1))
+    assert calls[-1][1] < calls[0][1]
+    assert result.cost_history == [c[1] for c in calls]
+    assert calls[-1][2] <= 1e-12
+
+
+def test_errors_in_variables_weighting_uses_the_locked_sensitivity():
+    true = perturbed(NOMINAL)
+    plan = paper_plan(NOMINAL)
+    weighted = calibrate(readings_of(true, plan), NOMINAL, noise_std=1e-6)
+    # Noise-free data: the weights change the statistics, not the (exact) solution.
+    assert np.max(np.abs(weighted.parameters.as_vector() - true.as_vector())) <= 1e-10
+    assert np.all(np.isfinite(weighted.std_dev))
+
+
+def test_too_few_readings_is_refused():
+    readings = readings_of(NOMINAL, paper_plan(NOMINAL))[:11]
+    with pytest.raises(CalibrationError, match='11 readings .* 12 free parameters'):
+        calibrate(readings, NOMINAL)
+    result = calibrate(readings, NOMINAL.replace(d01=0.1), fixed=['d01'])   # 11 for 11 is fine
+    assert result.readings_used == 11
+
+
+def test_unproducible_readings_are_named():
+    readings = readings_of(NOMINAL, paper_plan(NOMINAL))
+    readings[4] = Reading(1, [0.60, 0.9, 0.60])       # locked far beyond reach
+    with pytest.raises(CalibrationError, match=r'readings \[4\] cannot be produced'):
+        calibrate(readings, NOMINAL)
+
+
+def test_gross_outlier_fails_with_its_index(unequal_plans):
+    plan = unequal_plans['nominal']
+    readings = readings_of(perturbed(NOMINAL), plan, 1e-6, np.random.default_rng(1))
+    q = readings[7].q.copy()
+    q[readings[7].released] += 2e-3
+    readings[7] = Reading(readings[7].released, q)
+    result = calibrate(readings, NOMINAL, noise_std=1e-6)
+    assert not result.success
+    assert result.message.startswith('readings [7')     # the worst suspect comes first
+
+
+def test_non_convergence_is_reported():
+    readings = readings_of(perturbed(NOMINAL), paper_plan(NOMINAL))
+    result = calibrate(readings, NOMINAL, max_iterations=1)
+    assert not result.success
+    assert 'did not converge' in result.message
+
+
+def test_ill_conditioning_is_warned_with_the_weak_combination():
+    result = calibrate(readings_of(perturbed(NOMINAL), paper_plan(NOMINAL)), NOMINAL,
+                       noise_std=1e-6)
+    assert result.condition_number > 1e4
+    warning = next(w for w in result.warnings if 'ill-conditioned' in w)
+    top = np.argsort(-np.abs(result.weak_direction))[:4]
+    assert all(PARAMETER_NAMES[i] in warning for i in top)
+    assert np.isclose(np.linalg.norm(result.weak_direction), 1.0)
+
+
+def test_bad_arguments_name_the_problem():
+    readings = readings_of(NOMINAL, paper_plan(NOMINAL))
+    with pytest.raises(ValueError, match="unknown parameter 'gama1'"):
+        calibrate(readings, NOMINAL, fixed=['gama1'])
+    with pytest.raises(CalibrationError, match='prior d01: value must be finite and std > 0'):
+        calibrate(readings, NOMINAL, priors={'d01': (0.1, 0.0)})
+    with pytest.raises(CalibrationError, match='noise_std'):
+        calibrate(readings, NOMINAL, noise_std=-1.0)
+    with pytest.raises(CalibrationError, match='reading 2: reading q must have 3 entries'):
+        calibrate(readings[:2] + [(0, [0.1, 0.2])] + readings[3:], NOMINAL)
+
+
+@pytest.mark.parametrize('released, q, message', [
+    (3, [0.2, 0.2, 0.2], 'must be 0, 1 or 2'),
+    (True, [0.2, 0.2, 0.2], 'must be an integer'),
+    (1.0, [0.2, 0.2, 0.2], 'must be an integer'),
+    (0, [0.2, np.nan, 0.2], 'must be finite'),
+    (0, [0.2, 0.2], 'must have 3 entries'),
+    (0, 'abc', 'must be 3 numbers'),
+])
+def test_reading_validation(released, q, message):
+    with pytest.raises(ValueError, match=message):
+        Reading(released, q)
+
+
+def test_reading_round_trip_and_views():
+    reading = Reading(1, [0.25, 0.31, 0.27])
+    assert reading.value == 0.31
+    assert reading.q_locked.tolist() == [0.25, 0.27]
+    assert Reading.from_dict(reading.to_dict()) == reading
+    assert Reading(1, [0.25, 0.31, 0.2700001]) != reading
+
+
+def test_load_references(tmp_path):
+    good = tmp_path / 'refs.yaml'
+    good.write_text('priors:\n  d01: {value: 0.102, std: 1.0e-6}\n'
+                    'heights:\n  - {q: [0.25, 0.26, 0.27], z: 0.39, std: 2.0e-6}\n')
+    priors, heights = load_references(good)
+    assert priors == {'d01': (0.102, 1e-6)}
+    assert heights[0].z == 0.39 and heights[0].q.tolist() == [0.25, 0.26, 0.27]
+    for text, message in [('priors:\n  dd1: {value: 1, std: 1}\n', 'priors.dd1'),
+                          ('heights:\n  - {q: [1, 2], z: 0.3, std: 1e-6}\n', r'heights\[0\]'),
+                          ('priors:\n  d01: {value: 1, std: -1}\n', 'std must be > 0'),
+                          ('other: 1\n', 'expected a mapping')]:
+        bad = tmp_path / 'bad.yaml'
+        bad.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            load_references(bad)
+    with pytest.raises(ValueError, match='cannot read reference file'):
+        load_references(tmp_path / 'missing.yaml')
+
+
+def test_plan_yaml_round_trip_and_errors(tmp_path):
+    plan = Plan(np.array([0, 2]), np.array([[0.25, 0.27], [0.23, 0.3]]))
+    path = tmp_path / 'plan.yaml'
+    plan.to_yaml(path)
+    again = Plan.from_yaml(path)
+    assert again.released.tolist() == [0, 2]
+    assert np.array_equal(again.q_locked, plan.q_locked)
+    for text, message in [('releases:\n  - {released: 3, locked: [0.2, 0.2]}\n', 'released'),
+                          ('releases:\n  - {released: 0, locked: [0.2]}\n', 'locked'),
+                          ('releases: 5\n', 'list under "releases"')]:
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            Plan.from_yaml(path)
