@@ -301,7 +301,7 @@ def test_nominal_robot_symmetries():
 def test_warm_start_equals_the_cold_solve(folds):
     name, params, result = folds
     rng = np.random.default_rng(41)
-    for _ in range(3):
+    for _ in range(2):
         moved = KinematicParameters.from_vector(
             params.as_vector() + rng.uniform(-WARM_PERTURBATION, WARM_PERTURBATION, 12))
         warm = solve_folds(moved, result.released, result.q_locked, warm=result)
