@@ -15,8 +15,11 @@
     # Smallest rise of the released joint from rest to its peak (> lock_tolerance).
     min_rise: 1.0e-3
     # Peak fit: polynomial of fit_degree over the samples within fit_drop of the peak, at most
-    # fit_window wide and at least min_fit_samples; rejected above max_fit_rms.
+    # fit_window wide, widened to min_fit_samples but never below max_fit_drop from the peak
+    # (keep max_fit_drop under the driver's retraction before it stops the joint); rejected
+    # above max_fit_rms.
     fit_drop: 2.0e-4
+    max_fit_drop: 5.0e-4
     fit_window: 0.2
     fit_degree: 4
     min_fit_samples: 9
@@ -25,7 +28,7 @@
     # and no retraction for stall_time, or longer than max_release_time, is abandoned.
     rest_time: 0.01
     stall_time: 0.25
-    max_release_time: 2.0
+    max_release_time: 20.0
     # A gap between stamps longer than this abandons a release in progress.
     max_gap: 0.05
     # Samples kept for the fit (ring buffer).

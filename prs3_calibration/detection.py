@@ -34,13 +34,13 @@ deviation is ``1.87 sigma / sqrt(N)`` over ``N`` uniform samples (``1.5 sigma / 
 degree 2 or 3), which the wider window that degree 4 allows more than repays.
 
 The window is set by height, not by a fixed time: it spans the samples within ``fit_drop`` of
-the peak (``T = sqrt(2 fit_drop / c)``, with ``c`` from a first parabola fit), clipped to
-``fit_window`` and widened to ``min_fit_samples``. For a smooth release of rise ``h`` the
-coefficients scale as ``e ~ c^2 / h``, ``g ~ c^3 / h^2`` (up to constants ~0.1), so the bias is
-``~ 1e-3 fit_drop^3 / h^2`` whatever the curvature, while a fixed time window serving curvatures
-from 0.1 to 10 m/s^2 would be 10x too wide at one end or too short at the other. All samples have
-the same variance (noise plus quantisation ``res^2 / 12``), so unweighted least squares is the
-minimum-variance linear fit.
+the peak (``T = sqrt(2 fit_drop / c)``, with ``c`` from a first parabola fit), widened to
+``min_fit_samples`` but never beyond ``max_fit_drop`` below the peak nor ``fit_window``. For a
+smooth release of rise ``h`` the coefficients scale as ``e ~ c^2 / h``, ``g ~ c^3 / h^2`` (up to
+constants ~0.1), so the bias is ``~ 1e-3 fit_drop^3 / h^2`` whatever the curvature, while a
+fixed time window serving curvatures from 0.1 to 10 m/s^2 would be 10x too wide at one end or
+too short at the other. All samples have the same variance (noise plus quantisation
+``res^2 / 12``), so unweighted least squares is the minimum-variance linear fit.
 
 Stamps are seconds (float) taken from the samples themselves (message stamps), never from
 arrival time. Positions are metres, in the joint order fixed at construction.
@@ -74,6 +74,7 @@ EVENT_KINDS = (
     'aborted_timeout',
     'rejected_history_too_short',
     'rejected_too_few_samples',
+    'rejected_no_smooth_retraction',
     'rejected_not_a_maximum',
     'rejected_vertex_outside_window',
     'rejected_fit_rms',
@@ -81,6 +82,8 @@ EVENT_KINDS = (
 
 # Most re-centrings of the final fit window on the fitted vertex.
 MAX_RECENTRING = 3
+# Samples the first (locating) parabola fit aims for.
+FIRST_FIT_SAMPLES = 5
 
 _SETTLING = 'settling'
 _REST = 'rest'
@@ -205,10 +208,16 @@ class SingularityDetector:
         Largest full width of the fit window, seconds.
     fit_drop:
         Height below the peak that bounds the fit window, metres (see the module docstring).
+    max_fit_drop:
+        Height below the peak the fit window never extends beyond, even when widened to reach
+        ``min_fit_samples``, metres (>= fit_drop). The stream must show the released joint
+        retracting further than this (a driver's retract margin above it), so that samples
+        taken after the driver stops the joint never enter the fit.
     fit_degree:
         Degree of the fitted polynomial (2 to 4).
     min_fit_samples:
-        Fewest samples in the fit (> fit_degree); the window is widened to reach it.
+        Fewest samples in the fit (>= fit_degree + 2); the window is widened to reach it
+        (within ``max_fit_drop``). Low sample rates with sharp peaks may need fewer.
     max_fit_rms:
         Largest accepted RMS of the fit residuals, metres.
     rest_time:
@@ -227,14 +236,18 @@ class SingularityDetector:
     """
 
     def __init__(self, joint_count=3, lock_tolerance=2e-5, min_rise=1e-3, fit_window=0.2,
-                 fit_drop=2e-4, fit_degree=4, min_fit_samples=9, max_fit_rms=5e-6,
-                 rest_time=0.01, stall_time=0.25, max_release_time=2.0, max_gap=0.05,
-                 buffer_size=2048):
+                 fit_drop=2e-4, max_fit_drop=5e-4, fit_degree=4, min_fit_samples=9,
+                 max_fit_rms=5e-6, rest_time=0.01, stall_time=0.25, max_release_time=20.0,
+                 max_gap=0.05, buffer_size=2048):
         self.joint_count = _require_int('joint_count', joint_count, 2)
         self.lock_tolerance = _require_positive('lock_tolerance', lock_tolerance, 'metres')
         self.min_rise = _require_positive('min_rise', min_rise, 'metres')
         self.fit_window = _require_positive('fit_window', fit_window, 'seconds')
         self.fit_drop = _require_positive('fit_drop', fit_drop, 'metres')
+        self.max_fit_drop = _require_positive('max_fit_drop', max_fit_drop, 'metres')
+        if self.max_fit_drop < self.fit_drop:
+            raise ValueError(f'max_fit_drop ({self.max_fit_drop} m) must be >= fit_drop '
+                             f'({self.fit_drop} m)')
         self.fit_degree = _require_int('fit_degree', fit_degree, 2, 4)
         self.min_fit_samples = _require_int('min_fit_samples', min_fit_samples,
                                             self.fit_degree + 2)
@@ -390,31 +403,39 @@ class SingularityDetector:
         return np.array(self._buffer, dtype=float)
 
     def _first_fit(self, stamp, q):
-        """Locate the peak roughly: fit the samples within fit_drop of the largest one."""
+        """Locate the peak roughly: a parabola through the samples nearest the largest one."""
+        peak_value = self._peak_value
+        if peak_value - q[self._released] > self.max_fit_drop:
+            # The joint fell through the whole fit height in one sample: a jump, not a peak.
+            return self._abandon('rejected_no_smooth_retraction', stamp, q)
         data = self._samples()
         t = data[:, 0]
-        y = data[:, 1 + self._released]
+        drop = peak_value - data[:, 1 + self._released]
         if t[0] > self._peak_stamp:
             return self._abandon('rejected_history_too_short', stamp, q)
         peak = int(np.searchsorted(t, self._peak_stamp))
-        low_side = np.nonzero(y[:peak] < self._peak_value - self.fit_drop)[0]
-        high_side = np.nonzero(y[peak:] < self._peak_value - self.fit_drop)[0]
-        first = low_side[-1] + 1 if low_side.size else 0
-        last = peak + high_side[0] - 1 if high_side.size else len(t) - 1
-        first = max(first, int(np.searchsorted(t, self._peak_stamp - 0.5 * self.fit_window)))
-        # Sharp peaks leave fewer samples above fit_drop than a fit needs: widen.
-        while last - first + 1 < self.min_fit_samples and (first > 0 or last < len(t) - 1):
-            first = max(first - 1, 0)
-            last = min(last + 1, len(t) - 1)
-        if last - first + 1 < self.min_fit_samples:
-            return self._abandon('rejected_history_too_short', stamp, q)
-        fit = fit_peak(t[first:last + 1], y[first:last + 1], 2)
+        oldest = int(np.searchsorted(t, self._peak_stamp - 0.5 * self.fit_window))
+        # The usable region: within max_fit_drop of the peak, contiguous, not older than
+        # fit_window / 2; the core: within fit_drop. Every sample after the peak but the
+        # current one is within fit_drop (the current one is the first below it).
+        outside = np.nonzero(drop[:peak] > self.max_fit_drop)[0]
+        region_first = max(outside[-1] + 1 if outside.size else 0, oldest)
+        outside_core = np.nonzero(drop[region_first:peak] > self.fit_drop)[0]
+        first = region_first + outside_core[-1] + 1 if outside_core.size else region_first
+        last = len(t) - 1
+        while last - first + 1 < FIRST_FIT_SAMPLES and first > region_first:
+            first -= 1
+        if last - first + 1 < 3:
+            return self._abandon('rejected_too_few_samples', stamp, q)
+        fit = fit_peak(t[first:last + 1], data[first:last + 1, 1 + self._released], 2)
         if fit is None:
             return self._abandon('rejected_not_a_maximum', stamp, q)
         vertex_time, _, curvature, _ = fit
         sample_interval = float(np.median(np.diff(t[first:last + 1])))
-        half_width = min(math.sqrt(2.0 * self.fit_drop / curvature), 0.5 * self.fit_window)
-        half_width = max(half_width, 0.5 * self.min_fit_samples * sample_interval)
+        half_width = max(math.sqrt(2.0 * self.fit_drop / curvature),
+                         0.5 * self.min_fit_samples * sample_interval)
+        half_width = min(half_width, 0.5 * self.fit_window,
+                         math.sqrt(2.0 * self.max_fit_drop / curvature))
         self._fit_centre = vertex_time
         self._fit_half_width = half_width
         self._recentred = 0
@@ -434,6 +455,12 @@ class SingularityDetector:
             if t[0] > centre - half_width:
                 return self._abandon('rejected_history_too_short', stamp, q)
             inside = np.abs(t - centre) <= half_width
+            # Never fit below max_fit_drop (plus noise) from the peak: samples there may be
+            # after the driver stopped the joint. Shrink the window to exclude them.
+            too_low = inside & (data[:, 1 + released]
+                                < self._peak_value - self.max_fit_drop - self.lock_tolerance)
+            if too_low.any():
+                inside &= np.abs(t - centre) < np.min(np.abs(t[too_low] - centre))
             count = int(np.count_nonzero(inside))
             if count < self.min_fit_samples:
                 return self._abandon('rejected_too_few_samples', stamp, q)

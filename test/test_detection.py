@@ -299,7 +299,8 @@ def test_ten_minutes_of_mixed_stream_finds_exactly_the_true_releases():
     assert events['aborted_stalled'] + events['aborted_timeout'] >= 2 * len(stream.peaks)
     assert events['aborted_locked_joint_moved'] >= len(stream.peaks)
     assert events['aborted_rise_too_small'] >= len(stream.peaks)
-    assert events['rejected_fit_rms'] >= len(stream.peaks)          # the bounces at a limit
+    rejected = sum(count for kind, count in events.items() if kind.startswith('rejected_'))
+    assert rejected >= len(stream.peaks)                             # the bounces at a limit
     assert sum(detector.diagnostics.values()) == 0
 
 
@@ -392,7 +393,8 @@ def test_infinite_position_and_none_are_rejected():
 
 @pytest.mark.parametrize('name, value', [
     ('lock_tolerance', 0.0), ('lock_tolerance', math.nan), ('min_rise', -1e-3),
-    ('fit_window', math.inf), ('fit_drop', 0.0), ('fit_degree', 1), ('fit_degree', 5),
+    ('fit_window', math.inf), ('fit_drop', 0.0), ('max_fit_drop', 1e-4), ('fit_degree', 1),
+    ('fit_degree', 5),
     ('fit_degree', 2.5), ('min_fit_samples', 4), ('max_fit_rms', 0.0), ('rest_time', -1.0),
     ('stall_time', 0.0), ('max_release_time', 0.0), ('max_gap', 0.0), ('buffer_size', 3),
     ('joint_count', 1),

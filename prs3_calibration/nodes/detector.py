@@ -48,6 +48,9 @@ DETECTOR_PARAMETERS = {
     'fit_drop': (
         2e-4, float, 'Height below the peak that bounds the fit window, metres (> 0). A '
         'release must retract at least this far before it is reported.'),
+    'max_fit_drop': (
+        5e-4, float, 'Height below the peak the fit window never extends beyond, metres '
+        '(>= fit_drop; below the retraction the driver allows before it stops the joint).'),
     'fit_degree': (4, int, 'Degree of the polynomial fitted around the peak (2 to 4).'),
     'min_fit_samples': (9, int, 'Fewest samples in the peak fit (>= fit_degree + 2).'),
     'max_fit_rms': (5e-6, float, 'Largest accepted RMS of the fit residuals, metres (> 0).'),
@@ -58,7 +61,8 @@ DETECTOR_PARAMETERS = {
         0.25, float, 'A release with no new maximum and no retraction for this long is '
         'abandoned (stall or limit), seconds (> 0).'),
     'max_release_time': (
-        2.0, float, 'Longest time from release start to a reported peak, seconds (> 0).'),
+        20.0, float, 'Longest time from release start to a reported peak, seconds (> 0; '
+        'heavily damped releases take seconds).'),
     'max_gap': (
         0.05, float, 'Largest interval between joint-state stamps; a longer gap abandons a '
         'release, seconds (> 0).'),
