@@ -1,0 +1,77 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Text tables of calibration results for people: lengths in mm, angles in degrees."""
+
+import math
+
+import numpy as np
+from prs3_calibration.model import ANGLE_PARAMETERS, PARAMETER_NAMES
+
+
+def display_scale(name):
+    """Return (factor, unit) turning parameter `name`'s SI value into its display unit."""
+    if name in ANGLE_PARAMETERS:
+        return 180.0 / math.pi, 'deg'
+    return 1e3, 'mm'
+
+
+def _value(number, width=13):
+    return f'{number:{width}.6f}' if math.isfinite(number) else f'{number!s:>{width}}'
+
+
+def parameter_table(estimate, std_dev, initial=None, truth=None, initial_label='nominal',
+                    fixed=()):
+    """
+    Return a table (str) of the 12 parameters: initial, estimate +- std, true and error.
+
+    All arguments are 12-vectors in PARAMETER_NAMES order, SI units (m, rad); `initial` and
+    `truth` are optional columns (the error column needs `truth`). `fixed` names are marked.
+    """
+    estimate, std_dev = np.asarray(estimate, float), np.asarray(std_dev, float)
+    header = f'{"parameter":<10} {"unit":<4}'
+    if initial is not None:
+        header += f' {initial_label:>13}'
+    header += f' {"estimate":>13} {"+- std":>10}'
+    if truth is not None:
+        header += f' {"true":>13} {"error":>10} {"err/std":>7}'
+    lines = [header, '-' * len(header)]
+    for i, name in enumerate(PARAMETER_NAMES):
+        factor, unit = display_scale(name)
+        line = f'{name:<10} {unit:<4}'
+        if initial is not None:
+            line += ' ' + _value(factor * initial[i])
+        held = name in fixed
+        std_text = '(fixed)' if held else f'{factor * std_dev[i]:.2e}'
+        line += f' {_value(factor * estimate[i])} {std_text:>10}'
+        if truth is not None:
+            error = estimate[i] - truth[i]
+            ratio = ('' if held or not std_dev[i] > 0
+                     else f'{error / std_dev[i]:+7.2f}')
+            line += f' {_value(factor * truth[i])} {factor * error:+10.2e} {ratio:>7}'
+        lines.append(line)
+    return '\n'.join(lines)
+
+
+def result_summary(result):
+    """Return the fit figures of a CalibrationResult (str): RMS, conditioning, reference."""
+    lines = [
+        f'success: {result.success} ({result.message})',
+        f'readings used: {result.readings_used}, iterations: {result.iterations}',
+        f'RMS residual: {result.rms_residual * 1e6:.4g} um',
+        f'condition number: {result.condition_number:.4g}',
+        f'absolute reference: {result.reference}',
+    ]
+    lines += [f'warning: {warning}' for warning in result.warnings]
+    return '\n'.join(lines)

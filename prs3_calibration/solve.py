@@ -1,0 +1,185 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+One calibration as the calibrator node runs it, shared with the offline ``prs3-calib solve``.
+
+The node and the command line both build :class:`SolveSettings` with :func:`solve_settings`,
+run :func:`solve` and write the result with :func:`write_calibrated_yaml`, so solving a saved
+dataset offline with the same settings and initial parameters reproduces the node's result
+bit for bit.
+"""
+
+from dataclasses import dataclass, field
+import datetime
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+from prs3_calibration.calibration import calibrate, load_references
+from prs3_calibration.model import parameter_index, PARAMETER_NAMES
+
+#: LM iterations (Jacobian evaluations) allowed per calibration.
+DEFAULT_MAX_ITERATIONS = 100
+
+
+@dataclass(frozen=True)
+class SolveSettings:
+    """
+    How to calibrate: held parameters, absolute references, encoder noise.
+
+    `fixed` names parameters held at the initial values; `priors` {name: (value, std)} and
+    `references` (HeightReference items) come from `reference_file`; `noise_std` is the encoder
+    noise (m) or None when unknown (the covariance is then scaled by the fit's chi-square).
+    """
+
+    fixed: tuple = ()
+    priors: dict = field(default_factory=dict)
+    references: tuple = ()
+    noise_std: float = None
+    reference_file: str = None
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
+
+    def with_fixed(self, fixed):
+        """Return these settings with `fixed` (names, validated) held instead."""
+        return solve_settings(fixed, self.reference_file, self.noise_std, self.max_iterations,
+                              loaded=(self.priors, self.references))
+
+    def describe(self):
+        """Return a one-line description (held parameters, reference, noise)."""
+        parts = [f'fixed: {", ".join(self.fixed) if self.fixed else "none"}']
+        if self.priors:
+            parts.append('priors: ' + ', '.join(
+                f'{name} = {value:.9g} +- {std:.3g}' for name, (value, std)
+                in self.priors.items()))
+        if self.references:
+            parts.append(f'{len(self.references)} height reference(s)')
+        if self.reference_file:
+            parts.append(f'from {self.reference_file}')
+        parts.append('encoder noise: ' + ('unknown (covariance scaled by the fit)'
+                                          if self.noise_std is None
+                                          else f'{self.noise_std:.3g} m'))
+        return '; '.join(parts)
+
+
+def checked_fixed(names, what='fixed parameters'):
+    """Return `names` as a tuple of distinct known parameter names, else raise ValueError."""
+    names = tuple(names)
+    for name in names:
+        if not isinstance(name, str):
+            raise ValueError(f'{what}: expected parameter names, got {name!r}')
+        try:
+            parameter_index(name)
+        except ValueError:
+            raise ValueError(f'{what}: unknown parameter {name!r}; accepted: '
+                             f'{" ".join(PARAMETER_NAMES)}') from None
+    if len(set(names)) != len(names):
+        raise ValueError(f'{what}: a parameter is named twice: {" ".join(names)}')
+    return names
+
+
+def solve_settings(fixed=(), reference_file=None, noise_std=None,
+                   max_iterations=DEFAULT_MAX_ITERATIONS, loaded=None):
+    """
+    Return validated :class:`SolveSettings`; raise ValueError with a clear message.
+
+    `reference_file`: YAML for :func:`prs3_calibration.calibration.load_references` (None or
+    '' for none). `noise_std`: encoder noise (m), > 0, or None / 0 for unknown.
+    `max_iterations` >= 1. `loaded` (priors, references) skips reading the file again.
+    """
+    fixed = checked_fixed(fixed)
+    if noise_std is not None:
+        noise_std = float(noise_std)
+        if not math.isfinite(noise_std) or noise_std < 0.0:
+            raise ValueError(f'noise_std must be >= 0 m (0: unknown), got {noise_std!r}')
+        noise_std = noise_std or None
+    if (isinstance(max_iterations, bool) or not isinstance(max_iterations, int)
+            or max_iterations < 1):
+        raise ValueError(f'max_iterations must be an integer >= 1, got {max_iterations!r}')
+    reference_file = str(reference_file) if reference_file else None
+    if loaded is not None:
+        priors, references = loaded
+    elif reference_file:
+        priors, references = load_references(reference_file)
+    else:
+        priors, references = {}, []
+    return SolveSettings(fixed, dict(priors), tuple(references), noise_std, reference_file,
+                         max_iterations)
+
+
+def solve(readings, initial, settings, progress=None):
+    """
+    Calibrate `readings` from `initial` (KinematicParameters) with `settings`.
+
+    Return the :class:`prs3_calibration.calibration.CalibrationResult`; raise
+    CalibrationError when the inputs cannot be calibrated. `progress(iteration, cost, rms)`
+    is called once per LM iteration.
+    """
+    return calibrate(readings, initial, fixed=settings.fixed, priors=settings.priors,
+                     references=settings.references, noise_std=settings.noise_std,
+                     progress=progress, max_iterations=settings.max_iterations)
+
+
+def parameter_layout(vector):
+    """Return a 12-vector (PARAMETER_NAMES order) in the YAML layout alpha .. d0."""
+    v = [float(x) for x in np.asarray(vector, dtype=float)]
+    return {'alpha': v[0], 'beta': v[1], 'r_p': v[2], 'l': v[3:6], 'gamma': v[6:9],
+            'd0': v[9:12]}
+
+
+def result_metadata(result, settings, dataset=None, initial_source=None, date=None):
+    """Return the ``calibration`` metadata block of a calibrated YAML (plain types, SI)."""
+    date = date or datetime.datetime.now(datetime.timezone.utc)
+    return {
+        'date': date.isoformat(timespec='seconds'),
+        'source_dataset': str(Path(dataset).resolve()) if dataset else None,
+        'initial_parameters': str(initial_source) if initial_source else None,
+        'readings_used': int(result.readings_used),
+        'rms_residual': float(result.rms_residual),
+        'condition_number': float(result.condition_number),
+        'iterations': int(result.iterations),
+        'reference': result.reference,
+        'fixed': list(settings.fixed),
+        'priors': {name: {'value': value, 'std': std}
+                   for name, (value, std) in settings.priors.items()},
+        'height_references': len(settings.references),
+        'reference_file': settings.reference_file,
+        'noise_std': settings.noise_std,
+        'message': result.message,
+        'warnings': list(result.warnings),
+    }
+
+
+def write_calibrated_yaml(path, result, settings, dataset=None, initial_source=None,
+                          date=None):
+    """
+    Write `result`'s parameters, std devs and metadata to `path`, atomically.
+
+    The file loads with :meth:`KinematicParameters.from_yaml`; ``std_dev`` has the same
+    layout as the parameters (0 for fixed ones), ``calibration`` the figures of the fit.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    extra = {
+        'std_dev': parameter_layout(result.std_dev),
+        'calibration': result_metadata(result, settings, dataset, initial_source, date),
+        'description': (f'Calibrated by prs3_calibration from {result.readings_used} singular '
+                        f'readings (absolute reference: {result.reference}).'),
+    }
+    temporary = path.with_name(f'.{path.name}.tmp')
+    result.parameters.to_yaml(temporary, extra=extra)
+    with open(temporary, 'rb') as stream:
+        os.fsync(stream.fileno())
+    os.replace(temporary, path)
