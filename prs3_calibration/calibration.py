@@ -303,9 +303,10 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
     `noise_std`: encoder noise (m); with it residuals are weighted, locked-reading noise
     included (errors in variables), and the covariance is absolute; without it the covariance
     is scaled by the fit's reduced chi-square. `progress(iteration, cost, rms_m)` is called
-    once per LM iteration. Returns :class:`CalibrationResult`; raises CalibrationError when the
-    inputs cannot be calibrated (too few readings, readings the model cannot produce near
-    `initial`, unknown names).
+    once per LM iteration; `max_iterations` bounds them (as 2 x max_iterations residual
+    evaluations, an LM iteration costing one or two). Returns :class:`CalibrationResult`;
+    raises CalibrationError when the inputs cannot be calibrated (too few readings, readings
+    the model cannot produce near `initial`, unknown names).
     """
     if not isinstance(initial, KinematicParameters):
         raise CalibrationError('initial must be a KinematicParameters')
@@ -342,7 +343,7 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
         raise CalibrationError(_unproducible(readings, initial, error)) from None
     solution = least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale='jac',
                              ftol=1e-15, xtol=1e-15, gtol=1e-15,
-                             max_nfev=max_iterations * (len(free) + 1))
+                             max_nfev=2 * max_iterations)
     return _summarise(problem, solution, readings, initial, fixed, priors, references, free)
 
 

@@ -240,7 +240,10 @@ def rotation_zyx(phi, theta, psi):
 
 
 def _check_readings(q):
-    q = np.asarray(q, dtype=float)
+    try:
+        q = np.asarray(q, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'encoder readings q must be numbers (m), got {q!r}') from None
     if q.ndim == 0 or q.shape[-1] != 3:
         raise ValueError(f'encoder readings q must have shape (..., 3), got {q.shape}')
     if not np.all(np.isfinite(q)):
@@ -248,115 +251,45 @@ def _check_readings(q):
     return q
 
 
-def level_pose(params, q_mean, max_iter=60):
+def _assemble_by_search(params, q, per_axis=6):
     """
-    Return (q (3,) m, lam (3,) rad) of the level platform whose mean reading is `q_mean`.
+    Return the working-mode lam (3,) at one triple q by multi-start Newton over the box.
 
-    It is the safe start every continuation begins from: for any robot, asymmetric or not, a
-    level platform is in the working mode. Newton on the platform height with backtracking;
-    raises NoAssemblyError when no level pose has that mean reading.
+    The working mode is the unique closure solution in 0 < lam_i < 90 deg - gamma_i with
+    det(df/dlam) > 0 (DESIGN.md 2), so any start that converges there finds it; a grid of
+    starts covers configurations near a fold, where Newton from eq. 9 lands on a neighbour.
     """
-    geom = geometry(params)
-    # Height of a level platform for the mean leg (eq. 9 geometry) as the first guess.
-    d = q_mean + np.mean(geom.d0)
-    g, length = np.mean(geom.gamma), np.mean(geom.leg_length)
-    reach = length ** 2 - (d * np.cos(g) - params.r_p) ** 2
-    if not reach > 0.0:
-        raise NoAssemblyError(f'no level pose has mean reading {q_mean!r} m')
-    z = d * np.sin(g) + np.sqrt(reach)
-
-    def mean_error(z):
-        q, lam = _inverse(params, z, 0.0, 0.0)
-        return np.mean(q) - q_mean, q, lam
-
-    step = 0.0
-    for _ in range(max_iter):
-        try:
-            error, q, lam = mean_error(z)
-            slope = (mean_error(z + 1e-7)[0] - error) / 1e-7
-        except UnreachablePoseError:
-            if step == 0.0:
-                raise NoAssemblyError(f'no level pose has mean reading {q_mean!r} m') from None
-            step /= 2.0  # overshot the reachable heights: backtrack
-            z -= step
-            continue
-        if abs(error) < 1e-15:
-            return q, lam
-        step = -error / slope
-        if abs(step) < 1e-16:
-            return q, lam
-        z += step
-    raise NoAssemblyError(f'no level pose has mean reading {q_mean!r} m (search did not converge)')
+    fractions = (np.arange(per_axis) + 0.5) / per_axis
+    grid = np.stack(np.meshgrid(fractions, fractions, fractions, indexing='ij'), axis=-1)
+    starts = grid.reshape(-1, 3) * (np.pi / 2 - params.gamma)
+    triples = np.broadcast_to(q, starts.shape)
+    lam, converged = solve_closure(params, triples, starts)
+    ok = converged & in_working_mode(params, lam, loop_terms(params, lam, triples).jac_lam)
+    if not np.any(ok):
+        raise NoAssemblyError(f'no working-mode assembly for encoder readings {q.tolist()} m')
+    return lam[np.flatnonzero(ok)[0]]
 
 
-def continue_assembly(params, q_from, lam_from, q_to, min_step=1e-6):
-    """
-    Follow the working-mode assembly from (q_from, lam_from) to readings `q_to` (m).
-
-    Natural-parameter continuation on the straight line between the readings, with adaptive
-    steps; every step must stay in the working mode. Returns lam (3,) at `q_to`; raises
-    NoAssemblyError when the working mode is lost on the way.
-    """
-    q_from, q_to = np.asarray(q_from, dtype=float), np.asarray(q_to, dtype=float)
-    lam = np.asarray(lam_from, dtype=float)
-    t, dt = 0.0, 0.25
-    while t < 1.0:
-        t_next = min(1.0, t + dt)
-        q = q_from + t_next * (q_to - q_from)
-        lam_next, ok = solve_closure(params, q, lam, max_iter=12)
-        if ok and in_working_mode(params, lam_next, loop_terms(params, lam_next, q).jac_lam):
-            t, lam = t_next, lam_next
-            dt = min(0.5, dt * 2.0)
-        else:
-            dt /= 4.0
-            if dt < min_step:
-                raise NoAssemblyError(f'the working mode is lost between readings '
-                                      f'{q_from.tolist()} m and {q_to.tolist()} m')
-    return lam
-
-
-def start_pose(params, q):
-    """
-    Return a level pose (q (3,) m, lam (3,) rad) to continue towards readings `q` from.
-
-    The level platform at the same mean reading when it exists; near the top of the workspace
-    (where no level pose has that mean) the nearest lower level pose, in 5 mm steps up to 0.1 m.
-    """
-    target_mean = float(np.mean(q))
-    for offset in np.arange(0.0, 0.1001, 0.005):
-        try:
-            return level_pose(params, target_mean + offset)
-        except NoAssemblyError:
-            continue
-    raise NoAssemblyError(f'no level pose within 0.1 m of the mean reading {target_mean!r} m')
-
-
-def _assemble_by_continuation(params, q):
-    """Return the working-mode lam (3,) at one triple q, continued from a level pose."""
-    level, lam = start_pose(params, q)
-    return continue_assembly(params, level, lam, q)
-
-
-def assemble(params, q, lam0=None, continuation=True):
+def assemble(params, q, lam0=None, search=True):
     """
     Return (lam (..., 3) rad, ok (...) mask): working-mode assemblies at readings q (m).
 
     Newton on the 3x3 closure system from the eq. 9 start (or `lam0`); a result in the box
     0 < lam_i < 90 deg - gamma_i with det(df/dlam) > 0 is the working mode (DESIGN.md 2). With
-    `continuation`, entries Newton misses (far from the start, e.g. strongly tilted or
-    asymmetric robots) are continued from a level pose instead. Never raises for a loop that
-    does not close: `ok` is False there.
+    `search`, entries Newton misses (far from the start, near a fold, strongly tilted or
+    asymmetric robots) are searched by multi-start Newton over the box. Never raises for a loop
+    that does not close: `ok` is False there.
     """
     q = _check_readings(q)
     start = level_start(params, q) if lam0 is None else lam0
     lam, converged = solve_closure(params, q, start)
     ok = converged & in_working_mode(params, lam, loop_terms(params, lam, q).jac_lam)
-    if continuation and not np.all(ok):
+    if search and not np.all(ok):
         flat_q, flat_lam = q.reshape(-1, 3), lam.reshape(-1, 3).copy()
         flat_ok = ok.reshape(-1).copy()
         for n in np.flatnonzero(~flat_ok):
             try:
-                flat_lam[n] = _assemble_by_continuation(params, flat_q[n])
+                flat_lam[n] = _assemble_by_search(params, flat_q[n])
                 flat_ok[n] = True
             except NoAssemblyError:
                 pass
@@ -401,8 +334,22 @@ def inverse_kinematics(params, z, psi, theta):
     return _inverse(params, z, psi, theta)[0]
 
 
-def _inverse(params, z, psi, theta, max_iter=30):
-    """Solve the IDS; return (q (..., 3) m, lam (..., 3) rad)."""
+def _inverse(params, z, psi, theta):
+    """Solve the IDS; return (q (..., 3) m, lam (..., 3) rad); raise UnreachablePoseError."""
+    q, lam, reason = inverse_kinematics_masked(params, z, psi, theta)
+    failed = [why for why in np.asarray(reason).reshape(-1) if why]
+    if failed:
+        raise UnreachablePoseError(f'{failed[0]} ({len(failed)} of {np.size(reason)} poses)')
+    return q, lam
+
+
+def inverse_kinematics_masked(params, z, psi, theta, max_iter=30):
+    """
+    Solve the IDS for a batch of poses without raising for unreachable ones.
+
+    Returns (q (..., 3) m, lam (..., 3) rad, reason (...) str array: '' where reachable, else
+    why not). See :func:`inverse_kinematics` for the arguments.
+    """
     z, psi, theta = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (z, psi, theta)))
     if not (np.all(np.isfinite(z)) and np.all(np.isfinite(psi)) and np.all(np.isfinite(theta))):
         raise ValueError('pose z (m), psi and theta (rad) must be finite')
@@ -423,8 +370,9 @@ def _inverse(params, z, psi, theta, max_iter=30):
     position = np.stack([xyphi[..., 0], xyphi[..., 1], z], axis=-1)
     rotation = rotation_zyx(xyphi[..., 2], theta, psi)
     residual, joints, _ = _plane_residuals(geom, position, rotation)
-    if not np.all(np.abs(residual) <= 1e-12):
-        raise UnreachablePoseError('no platform position keeps every joint in its leg plane')
+    reason = np.full(z.shape, '', dtype=object)
+    reason[~np.all(np.abs(residual) <= 1e-12, axis=-1)] = (
+        'no platform position keeps every joint in its leg plane')
     # In its leg plane, joint i sits at radius rho and height h; the revolute joint at distance
     # d along the rail solves |a - b| = l. The working mode (lam + gamma < 90 deg) is the root
     # beyond the joint's projection onto the rail.
@@ -432,18 +380,16 @@ def _inverse(params, z, psi, theta, max_iter=30):
     height = joints[..., 2]
     cg, sg = np.cos(geom.gamma), np.sin(geom.gamma)
     along = rho * cg + height * sg
-    across_sq = (rho * sg - height * cg) ** 2
-    gap = geom.leg_length ** 2 - across_sq
-    if np.any(gap < 0.0):
-        raise UnreachablePoseError('a leg is too short to reach its spherical joint')
-    d = along + np.sqrt(gap)
+    gap = geom.leg_length ** 2 - (rho * sg - height * cg) ** 2
+    short = np.any(gap < 0.0, axis=-1)
+    reason[short & (reason == '')] = 'a leg is too short to reach its spherical joint'
+    d = along + np.sqrt(np.maximum(gap, 0.0))
     lam = np.arctan2(height - d * sg, d * cg - rho)
     q = d - geom.d0
-    terms = loop_terms(params, lam, q, geom)
-    if not np.all(in_working_mode(params, lam, terms.jac_lam)):
-        raise UnreachablePoseError('the pose is outside the working mode '
-                                   '(0 < lam_i < 90 deg - gamma_i, det(df/dlam) > 0)')
-    return q, lam
+    working = in_working_mode(params, lam, loop_terms(params, lam, q, geom).jac_lam)
+    reason[~working & (reason == '')] = ('the pose is outside the working mode '
+                                         '(0 < lam_i < 90 deg - gamma_i, det(df/dlam) > 0)')
+    return q, lam, reason
 
 
 def closure_second_terms(terms):

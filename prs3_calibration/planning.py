@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 from prs3_calibration.calibration import height_and_gradient
-from prs3_calibration.kinematics import assemble, forward_kinematics, inverse_kinematics
-from prs3_calibration.kinematics import KinematicsError
+from prs3_calibration.kinematics import assemble, forward_kinematics
+from prs3_calibration.kinematics import inverse_kinematics_masked
 from prs3_calibration.model import ANGLE_PARAMETERS, KinematicParameters, parameter_index
 from prs3_calibration.model import PARAMETER_NAMES
 from prs3_calibration.plan import Plan
@@ -78,7 +78,7 @@ def _feasible(params, released, q_locked, variations, seed):
         warm = solve_folds(robot, released[index], q_locked[index], allow_invalid=True,
                            warm=folds)
         lam, assembled = assemble(robot, starts[index], lam0=start_lam[index],
-                                  continuation=False)
+                                  search=False)
         keep = (warm.valid & _margins_ok(robot, warm.lam) & assembled
                 & _margins_ok(robot, lam))
         index, folds = index[keep], _subset(folds, keep)
@@ -164,7 +164,7 @@ def workspace(params, count=200, band=LOCK_BAND, seed=0, step=1e-7):
     q = np.zeros((0, 3))
     while len(q) < count:
         trial = rng.uniform(band[0], band[1], size=(4 * count, 3))
-        lam, ok = assemble(params, trial, continuation=False)
+        lam, ok = assemble(params, trial, search=False)
         q = np.vstack([q, trial[ok & _margins_ok(params, lam)]])
     q = q[:count]
     base = forward_kinematics(params, q)
@@ -364,20 +364,18 @@ def validate(params_hat, params_true, count=300, band=LOCK_BAND, seed=0):
     model or the robot cannot reach are left out (`poses` counts the rest).
     """
     rng = np.random.default_rng(seed)
-    errors_p, errors_r = [], []
-    for triple in rng.uniform(band[0], band[1], size=(count, 3)):
-        try:
-            target = forward_kinematics(params_true, triple)
-            psi, theta = target.tilt
-            command = inverse_kinematics(params_hat, target.position[2], psi, theta)
-            actual = forward_kinematics(params_true, command)
-        except KinematicsError:
-            continue
-        errors_p.append(actual.position - target.position)
-        errors_r.append(_rotation_vector(actual.rotation @ target.rotation.T))
-    if not errors_p:
+    triples = rng.uniform(band[0], band[1], size=(count, 3))
+    lam, ok = assemble(params_true, triples)
+    target = forward_kinematics(params_true, triples[ok], lam0=lam[ok])
+    psi, theta = target.tilt
+    command, _, reason = inverse_kinematics_masked(params_hat, target.position[:, 2], psi, theta)
+    reached = reason == ''
+    lam, moved = assemble(params_true, command[reached])
+    if not np.any(moved):
         raise ValueError('no pose of the working-space set is reachable by both models')
-    ep, er = np.array(errors_p), np.array(errors_r)
+    actual = forward_kinematics(params_true, command[reached][moved], lam0=lam[moved])
+    ep = actual.position - target.position[reached][moved]
+    er = _rotation_vector(actual.rotation @ np.swapaxes(target.rotation[reached][moved], -1, -2))
     offset = float(ep[:, 2].mean())
     relative = ep.copy()
     relative[:, 2] -= offset

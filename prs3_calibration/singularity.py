@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from prs3_calibration.kinematics import (
-    closure_parameter_jacobian, closure_second_terms, CLOSURE_TOLERANCE, continue_assembly,
-    geometry, KinematicsError, loop_terms, PAIR_SIGNS, start_pose)
+    assemble, closure_parameter_jacobian, closure_second_terms, CLOSURE_TOLERANCE,
+    forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
 
 #: LOCKED_JOINTS[i]: the locked joints, in increasing order, when joint i is released.
 LOCKED_JOINTS = ((1, 2), (0, 2), (0, 1))
@@ -42,23 +42,27 @@ class NoSingularityError(KinematicsError):
 
 def _check_release(released, q_locked):
     """Validate a batch of releases; return (released (N,) int, q_locked (N, 2) float)."""
-    released = np.atleast_1d(np.asarray(released))
-    if released.dtype == bool or not np.issubdtype(released.dtype, np.integer):
-        if not np.all(np.isfinite(released.astype(float))) or np.any(
-                released.astype(float) != np.round(released.astype(float))):
-            raise ValueError(f'released joint must be an integer in {{0, 1, 2}}, got {released}')
-    released = released.astype(int)
-    if np.any((released < 0) | (released > 2)):
-        bad = released[(released < 0) | (released > 2)][0]
+    joints = np.asarray(released)
+    if joints.ndim > 1:
+        raise ValueError(f'released must be a joint index or a 1-D sequence of them, got shape '
+                         f'{joints.shape}')
+    joints = np.atleast_1d(joints)
+    if joints.dtype.kind not in 'iu':   # bool, float and str are refused alike
+        raise ValueError(f'released joint must be an integer 0, 1 or 2, got {released!r}')
+    if np.any((joints < 0) | (joints > 2)):
+        bad = joints[(joints < 0) | (joints > 2)][0]
         raise ValueError(f'released joint must be 0, 1 or 2, got {bad}')
-    q_locked = np.asarray(q_locked, dtype=float)
+    try:
+        q_locked = np.asarray(q_locked, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'q_locked must be numbers (m), got {q_locked!r}') from None
     q_locked = q_locked.reshape(1, -1) if q_locked.ndim == 1 else q_locked
-    if q_locked.shape != (released.size, 2):
+    if q_locked.shape != (joints.size, 2):
         raise ValueError(f'q_locked must hold 2 locked readings (m) per release, shape '
-                         f'({released.size}, 2), got {np.shape(q_locked)}')
+                         f'({joints.size}, 2), got {np.shape(q_locked)}')
     if not np.all(np.isfinite(q_locked)):
         raise ValueError('q_locked must be finite (m)')
-    return released, q_locked
+    return joints.astype(int), q_locked
 
 
 def full_readings(released, q_locked, q_released):
@@ -119,7 +123,9 @@ class Folds:
     rad at the fold; `curvature` (N,) d^2 q_i / ds^2 along the unit-speed lam tangent (m/rad^2,
     negative at a maximum); `dq_dk` (N, 12) (m per m or rad, PARAMETER_NAMES order);
     `dq_dlocked` (N, 2); `cold` (N,) True where the branch was traced (no usable warm start);
-    `valid` (N,) False only for releases that have no valid fold (with `allow_invalid`).
+    `valid` (N,) False only for releases that have no valid fold (with `allow_invalid`);
+    `start` (N,) m the released joints' readings at release and `start_lam` (N, 3) rad the
+    working-mode assembly there (warm solves check the start still assembles).
     """
 
     released: np.ndarray
@@ -131,6 +137,8 @@ class Folds:
     dq_dlocked: np.ndarray
     cold: np.ndarray
     valid: np.ndarray
+    start: np.ndarray
+    start_lam: np.ndarray
 
     @property
     def readings(self):
@@ -162,14 +170,16 @@ def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12):
     return lam, q_rel, done
 
 
-def _finish(params, released, q_locked, lam, q_rel, cold, allow_invalid=False, context=''):
+def _finish(params, released, q_locked, lam, q_rel, cold, start, start_lam, allow_invalid=False,
+            context=''):
     """Validate converged folds and attach their envelope derivatives; raise on a bad fold."""
     with np.errstate(invalid='ignore', divide='ignore'):
-        return _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid,
-                               context)
+        return _finish_checked(params, released, q_locked, lam, q_rel, cold, start, start_lam,
+                               allow_invalid, context)
 
 
-def _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid, context):
+def _finish_checked(params, released, q_locked, lam, q_rel, cold, start, start_lam,
+                    allow_invalid, context):
     geom = geometry(params)
     rows = np.arange(released.size)
     terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
@@ -204,7 +214,8 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, allow_invalid,
     f_locked = np.stack([terms.jac_q[rows, :, locked[:, 0]], terms.jac_q[rows, :, locked[:, 1]]],
                         axis=2)
     dq_dlocked = -np.einsum('nk,nkj->nj', w, f_locked) / w_f_rel[:, None]
-    return Folds(released, q_locked, q_rel, lam, curvature, dq_dk, dq_dlocked, cold, valid)
+    return Folds(released, q_locked, q_rel, lam, curvature, dq_dk, dq_dlocked, cold, valid,
+                 start, start_lam)
 
 
 @dataclass(frozen=True)
@@ -232,14 +243,13 @@ class Trace:
 
 
 def _assemble_start(params, released, q_locked, start):
-    """Continue from the level pose to the start of the release; return lam (3,) there."""
+    """Return lam (3,) of the working-mode assembly at the start of the release."""
     target = full_readings(np.array([released]), q_locked[None, :], start)[0]
     try:
-        level, lam = start_pose(params, target)
-        return continue_assembly(params, level, lam, target)
+        return forward_kinematics(params, target).lam
     except KinematicsError as error:
-        raise NoSingularityError(f'the release start {target.tolist()} m is not reachable in '
-                                 f'the working mode from the level pose: {error}') from None
+        raise NoSingularityError(f'the release start {target.tolist()} m does not assemble in '
+                                 f'the working mode: {error}') from None
 
 
 def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4000):
@@ -329,7 +339,11 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
     """
     released, q_locked = _check_release(released, q_locked)
     n = released.size
+    starts = np.array(np.broadcast_to(np.mean(q_locked, axis=1) if start is None else start,
+                                      (n,)), dtype=float)
+    start_triples = full_readings(released, q_locked, starts)
     lam = np.full((n, 3), np.nan)
+    start_lam = np.full((n, 3), np.nan)
     q_rel = np.full(n, np.nan)
     cold = np.ones(n, dtype=bool)
     if warm is not None:
@@ -338,26 +352,30 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
         lam_w, q_w, ok = _fold_newton(params, released, q_locked, warm.lam, warm.q_star)
         ok &= np.max(np.abs(lam_w - warm.lam), axis=1) < WARM_START_MAX_MOVE
         ok &= np.all((lam_w > 0.0) & (lam_w < np.pi / 2 - params.gamma), axis=1)
-        lam[ok], q_rel[ok], cold = lam_w[ok], q_w[ok], ~ok
-    starts = np.broadcast_to(np.mean(q_locked, axis=1) if start is None else start, (n,))
+        # The release must still start in the working mode for the fold to be met.
+        start_w, start_ok = assemble(params, start_triples, lam0=warm.start_lam, search=False)
+        ok &= start_ok & (np.max(np.abs(start_w - warm.start_lam), axis=1) < WARM_START_MAX_MOVE)
+        lam[ok], q_rel[ok], start_lam[ok], cold = lam_w[ok], q_w[ok], start_w[ok], ~ok
     for i in np.flatnonzero(cold):
         try:
-            lam[i], q_rel[i] = _cold_fold(params, released[i], q_locked[i], starts[i])
+            lam[i], q_rel[i], start_lam[i] = _cold_fold(params, released[i], q_locked[i],
+                                                        starts[i])
         except NoSingularityError:
             if not allow_invalid:
                 raise
-    return _finish(params, released, q_locked, lam, q_rel, cold, allow_invalid)
+    return _finish(params, released, q_locked, lam, q_rel, cold, starts, start_lam,
+                   allow_invalid)
 
 
 def _cold_fold(params, released, q_locked, start):
-    """Trace one release's working branch and Newton-solve its first fold; return (lam, q)."""
+    """Trace one release's branch and Newton-solve its first fold; return (lam, q, lam0)."""
     trace = trace_release(params, released, q_locked, start=start)
     lam, q, _ = _fold_newton(params, np.array([released]), q_locked[None, :],
                              trace.seed_lam[None, :], np.array([trace.seed_q]))
     if not (trace.near_seed(lam[0], q[0]) and q[0] >= trace.q_released.max() - 1e-12):
         raise NoSingularityError(f'the fold Newton left the traced branch (released joint '
                                  f'{released}, locked readings {q_locked.tolist()} m)')
-    return lam[0], q[0]
+    return lam[0], q[0], trace.lam[0]
 
 
 def singular_reading(params, released, q_locked, start=None):
@@ -445,4 +463,10 @@ def singular_reading_bisection(params, released, q_locked, tol=1e-13, start=None
             lower, lam = middle, lam_mid
         else:
             upper = middle
+    # Where the loop stops closing must be a fold (df/dlam singular), not the branch leaving
+    # the working-mode box.
+    q = full_readings(np.array([released]), q_locked[None, :], lower)[0]
+    singular = np.linalg.svd(loop_terms(params, lam, q).jac_lam, compute_uv=False)
+    if not singular[-1] < 1e-4 * singular[0]:
+        raise NoSingularityError('the working branch leaves the working mode before any fold')
     return 0.5 * (lower + upper)
