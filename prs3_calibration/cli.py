@@ -12,20 +12,304 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Placeholder for the prs3-calib command line (offline solve, plan, demo, service client)."""
+"""
+The ``prs3-calib`` command line: offline solve and plan, the calibrator's client, the demo.
 
+``solve`` and ``plan`` need no ROS; ``calibrate``, ``watch`` and ``demo`` import rclpy only
+when run. Exit status: 0 success, 1 failure, 2 bad usage. ROS arguments for the client
+commands go last, after ``--ros-args`` (e.g. ``--ros-args -r __ns:=/robot``).
+"""
+
+import argparse
+import math
 import sys
 
-USAGE = 'usage: prs3-calib {solve,plan,demo,call} ...'
+from prs3_calibration.model import PARAMETER_NAMES
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class CommandError(Exception):
+    """A command could not do its job; the message says why (exit status 1)."""
+
+
+def _length(text):
+    """Parse a length in metres (finite, >= 0) for argparse."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a length in metres, got {text!r}') from None
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(f'must be a finite length >= 0 m, got {text!r}')
+    return value
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'must be >= 1, got {value}')
+    return value
+
+
+def _seconds(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected seconds, got {text!r}') from None
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f'must be > 0 s, got {text!r}')
+    return value
+
+
+def _add_fix(parser, help_text):
+    parser.add_argument(
+        '--fix', nargs='+', action='extend', default=[], metavar='NAME',
+        choices=PARAMETER_NAMES, help=help_text + ' (from: ' + ' '.join(PARAMETER_NAMES) + ')')
+
+
+def build_parser():
+    """Return the argparse parser of ``prs3-calib``."""
+    parser = argparse.ArgumentParser(
+        prog='prs3-calib',
+        description='Self-calibration of a 3-PRS parallel manipulator from singular readings '
+                    '(encoder values where a released joint stops at a direct kinematic '
+                    'singularity). Lengths in metres, angles in radians unless stated.',
+        epilog='Client commands (calibrate, watch) take ROS arguments last, after --ros-args.')
+    commands = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+
+    demo = commands.add_parser(
+        'demo', help='run the simulated end-to-end calibration (three nodes over DDS)',
+        description='Start driver_sim, detector and calibrator on an isolated ROS domain, run '
+                    'the measurement plan on the simulated robot, calibrate, print the '
+                    'parameters against the simulated truth and the pose error before and '
+                    'after, write plots, stop everything. Absolute reference: the simulated '
+                    "robot's d01, as a homing measurement would give it.")
+    demo.add_argument('--noise', type=_length, default=1e-6, metavar='STD',
+                      help='encoder noise standard deviation, m (default 1e-6)')
+    demo.add_argument('--resolution', type=_length, default=1e-7, metavar='STEP',
+                      help='encoder quantisation step, m (default 1e-7; 0 = none)')
+    demo.add_argument('--plan', metavar='FILE',
+                      help='plan YAML (default: the installed config/demo_plan.yaml)')
+    demo.add_argument('--time-scale', type=_length, default=0.0, metavar='X',
+                      help='simulated seconds per wall second (default 0: as fast as the '
+                           'nodes keep up)')
+    demo.add_argument('--out', metavar='DIR',
+                      help='keep the dataset, calibrated YAML, plots and logs in DIR '
+                           '(default: a temporary folder, plots copied to ./demo_output)')
+    demo.add_argument('--json', metavar='PATH', help='also write the summary as JSON to PATH')
+    demo.add_argument('--no-reference', action='store_true',
+                      help='calibrate without the d01 homing reference (shows the weak '
+                           'vertical direction)')
+    demo.add_argument('--timeout', type=_seconds, default=600.0, metavar='S',
+                      help='give up if the plan has not finished after S wall seconds')
+    demo.add_argument('--seed', type=int, default=1, help='encoder noise seed (default 1)')
+
+    calibrate = commands.add_parser(
+        'calibrate', help="call the calibrator's calibrate service and print the result",
+        description='Ask the running calibrator node to identify the parameters from the '
+                    'readings it has collected; progress is echoed while it runs.')
+    _add_fix(calibrate, "hold these parameters (default: the node's fixed_parameters)")
+    calibrate.add_argument('--wait', type=_seconds, default=10.0, metavar='S',
+                           help='wait up to S s for the service to appear (default 10)')
+    calibrate.add_argument('--timeout', type=_seconds, default=300.0, metavar='S',
+                           help='wait up to S s for the answer (default 300)')
+    calibrate.add_argument('--quiet', action='store_true', help='do not echo progress')
+
+    watch = commands.add_parser(
+        'watch', help='echo calibration/progress',
+        description='Print every CalibrationProgress message of the calibrator until Ctrl-C.')
+    watch.add_argument('--until-done', action='store_true',
+                       help='exit after the next finished calibration (0 if it succeeded, 1 '
+                            'if it failed)')
+    watch.add_argument('--timeout', type=_seconds, metavar='S',
+                       help='exit with status 1 after S s')
+
+    solve = commands.add_parser(
+        'solve', help='calibrate a saved dataset offline (no ROS), as the node would',
+        description='Identify the parameters from a calibrator dataset (JSON Lines). With '
+                    'the settings and initial parameters the node used, the result is '
+                    "identical to the node's.")
+    solve.add_argument('dataset', metavar='DATASET', help='JSON Lines dataset of readings')
+    solve.add_argument('--nominal', metavar='FILE',
+                       help='initial parameters YAML (default: the installed '
+                            'config/nominal_robot.yaml)')
+    _add_fix(solve, 'hold these parameters at their initial values')
+    solve.add_argument('--references', metavar='FILE',
+                       help='absolute references YAML (priors: e.g. a homing d01; heights)')
+    solve.add_argument('--noise', type=_length, metavar='STD',
+                       help='encoder noise std, m (default: unknown, covariance scaled by '
+                            'the fit)')
+    solve.add_argument('--max-iterations', type=_positive_int, default=None, metavar='N',
+                       help='LM iterations allowed (default 100)')
+    solve.add_argument('--out', metavar='FILE', help='write the calibrated parameters YAML')
+
+    plan = commands.add_parser(
+        'plan', help='write an optimal measurement plan YAML',
+        description='Choose releases that minimise the predicted RMS platform position error '
+                    'over the working space (greedy + exchange) and print the prediction.')
+    plan.add_argument('--count', type=_positive_int, default=48, metavar='N',
+                      help='number of releases (default 48)')
+    _add_fix(plan, 'parameters known beforehand (default: d01, the homing reference)')
+    plan.add_argument('--noise', type=_length, default=1e-6, metavar='STD',
+                      help='encoder noise std the plan is optimised for, m (default 1e-6)')
+    plan.add_argument('--nominal', metavar='FILE',
+                      help='parameters to plan for (default: config/nominal_robot.yaml)')
+    plan.add_argument('--out', metavar='FILE', required=True, help='plan YAML to write')
+    return parser
+
+
+def _nominal(path):
+    from prs3_calibration.model import KinematicParameters
+    from prs3_calibration.paths import config_file
+
+    try:
+        return KinematicParameters.from_yaml(path or config_file('nominal_robot.yaml'))
+    except (ValueError, FileNotFoundError) as error:
+        raise CommandError(str(error)) from None
+
+
+def run_solve(args):
+    """Calibrate a dataset offline; print the table and figures."""
+    from prs3_calibration.calibration import CalibrationError
+    from prs3_calibration.dataset import DatasetError, load_readings
+    from prs3_calibration.paths import config_file
+    from prs3_calibration.report import parameter_table, result_summary
+    from prs3_calibration.solve import DEFAULT_MAX_ITERATIONS, solve, solve_settings
+    from prs3_calibration.solve import write_calibrated_yaml
+
+    initial = _nominal(args.nominal)
+    try:
+        settings = solve_settings(args.fix, args.references, args.noise,
+                                  args.max_iterations or DEFAULT_MAX_ITERATIONS)
+        readings = load_readings(args.dataset)
+    except (ValueError, DatasetError) as error:
+        raise CommandError(str(error)) from None
+    print(f'{len(readings)} readings from {args.dataset}; {settings.describe()}')
+    try:
+        result = solve(readings, initial, settings)
+    except CalibrationError as error:
+        raise CommandError(f'calibration failed: {error}') from None
+    print(parameter_table(result.parameters.as_vector(), result.std_dev,
+                          initial.as_vector(), initial_label='initial', fixed=settings.fixed))
+    print(result_summary(result))
+    if not result.success:
+        raise CommandError('calibration failed: ' + result.message)
+    if args.out:
+        write_calibrated_yaml(args.out, result, settings, args.dataset,
+                              args.nominal or config_file('nominal_robot.yaml'))
+        print(f'wrote {args.out}')
+    return EXIT_OK
+
+
+def run_plan(args):
+    """Write an optimal plan and print its predicted accuracy."""
+    from prs3_calibration.planning import optimal_plan, predict_accuracy
+
+    params = _nominal(args.nominal)
+    fixed = tuple(args.fix) or ('d01',)
+    noise = args.noise or None
+    if noise is None:
+        raise CommandError('--noise must be > 0 m to optimise a plan')
+    print(f'choosing {args.count} releases for {params} with {", ".join(fixed)} known, '
+          f'{noise:.3g} m encoder noise ...', flush=True)
+    try:
+        plan = optimal_plan(params, args.count, noise, fixed=fixed)
+        prediction = predict_accuracy(plan, params, noise, fixed=fixed)
+    except ValueError as error:
+        raise CommandError(f'no plan: {error}') from None
+    plan.to_yaml(args.out)
+    print(f'wrote {args.out}: {len(plan)} releases; predicted RMS platform position error '
+          f'{prediction.position_rms * 1e6:.3g} um ({prediction.position_rms_relative * 1e6:.3g}'
+          f' um without the common vertical offset), condition number '
+          f'{prediction.condition_number:.4g}')
+    return EXIT_OK
+
+
+def run_calibrate(args, ros_args):
+    """Call the calibrate service, echoing progress; print the result."""
+    from prs3_calibration.nodes.client import (
+        format_progress, parameters_vector, RosSession, ServiceUnavailable)
+    from prs3_calibration.report import parameter_table
+
+    with RosSession(ros_args=ros_args) as session:
+        if not args.quiet:
+            session.subscribe_progress(lambda msg: print(format_progress(msg), flush=True))
+        try:
+            response = session.calibrate(args.fix, args.wait, args.timeout)
+        except ServiceUnavailable as error:
+            raise CommandError(str(error)) from None
+        session.spin_for(0.1)      # let the last progress messages through
+    print(('calibration succeeded: ' if response.success else '')
+          + response.message)
+    if response.success:
+        print(parameter_table(parameters_vector(response.parameters),
+                              parameters_vector(response.std_dev), fixed=args.fix))
+        print(f'RMS residual {response.rms_residual * 1e6:.4g} um, condition number '
+              f'{response.condition_number:.4g}, {response.iterations} iterations, '
+              f'{response.readings_used} readings')
+    return EXIT_OK if response.success else EXIT_FAILED
+
+
+def run_watch(args, ros_args):
+    """Echo calibration progress."""
+    from prs3_calibration.nodes.client import FINISHED_STATES, format_progress, RosSession
+    from prs3_calibration_msgs.msg import CalibrationProgress
+
+    finished = []
+
+    def on_progress(msg):
+        print(format_progress(msg), flush=True)
+        if msg.state in FINISHED_STATES:
+            finished.append(msg.state)
+
+    with RosSession(ros_args=ros_args) as session:
+        session.subscribe_progress(on_progress)
+        done = session.spin_until(lambda: args.until_done and finished, args.timeout)
+    if not done:
+        if args.timeout is None:
+            return EXIT_OK
+        raise CommandError(f'no finished calibration within {args.timeout:g} s'
+                           if args.until_done else f'stopped after {args.timeout:g} s')
+    return EXIT_OK if finished[-1] == CalibrationProgress.SUCCEEDED else EXIT_FAILED
+
+
+def run_demo(args):
+    """Run the simulated end-to-end calibration."""
+    from prs3_calibration.demo import DemoError, run
+
+    try:
+        return EXIT_OK if run(args) else EXIT_FAILED
+    except DemoError as error:
+        raise CommandError(str(error)) from None
 
 
 def main(argv=None):
-    """Print the usage, say that no subcommand is implemented yet and return exit status 2."""
-    args = sys.argv[1:] if argv is None else argv
-    print(USAGE, file=sys.stderr)
-    command = args[0] if args else '(none)'
-    print(f'prs3-calib: subcommand {command!r} is not implemented yet.', file=sys.stderr)
-    return 2
+    """Run ``prs3-calib`` with `argv` (default: the command line); return the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = []
+    if '--ros-args' in argv:
+        split = argv.index('--ros-args')
+        argv, ros_args = argv[:split], argv[split:]
+    args = build_parser().parse_args(argv)     # exits 2 with a message on bad usage
+    try:
+        if args.command == 'solve':
+            return run_solve(args)
+        if args.command == 'plan':
+            return run_plan(args)
+        if args.command == 'calibrate':
+            return run_calibrate(args, ros_args)
+        if args.command == 'watch':
+            return run_watch(args, ros_args)
+        return run_demo(args)
+    except CommandError as error:
+        print(f'prs3-calib {args.command}: error: {error}', file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f'prs3-calib {args.command}: interrupted', file=sys.stderr)
+        return 130
 
 
 if __name__ == '__main__':

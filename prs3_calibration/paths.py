@@ -33,8 +33,8 @@ def config_file(name):
         from ament_index_python.packages import get_package_share_directory
 
         places.append(Path(get_package_share_directory(PACKAGE)) / 'config')
-    except (ImportError, LookupError, ValueError):
-        pass   # not installed through ament (e.g. a plain checkout): use the source tree
+    except (ImportError, LookupError, OSError, ValueError):
+        pass   # no ament index (AMENT_PREFIX_PATH unset) or not installed: source tree
     places.append(_SOURCE_CONFIG)
     for place in places:
         if (place / name).is_file():

@@ -1,0 +1,30 @@
+# Parameters of the calibrator node (prs3_calibration/nodes/calibrator.py), with their defaults.
+# Use: calibrator --ros-args --params-file config/calibrator.yaml
+# Lengths in metres. All are read once at start-up (read-only); a bad value stops the node at
+# start-up with a message naming the parameter.
+/**/calibrator:
+  ros__parameters:
+    # Initial (nominal) parameters; default: the installed config/nominal_robot.yaml.
+    # nominal_file: /path/to/nominal_robot.yaml
+    # Accepted singular readings, one JSON object per line, fsync'd; reloaded on start.
+    # Default: $ROS_HOME/prs3_calibration/readings.jsonl (ROS_HOME defaults to ~/.ros).
+    # dataset_file: /path/to/readings.jsonl
+    # Calibrated parameters with std devs and fit figures, written after each success ('' for
+    # none). Default: $ROS_HOME/prs3_calibration/calibrated_robot.yaml.
+    # output_file: /path/to/calibrated_robot.yaml
+    # Encoder noise standard deviation (>= 0). 0: unknown, the covariance is then scaled by
+    # the fit's reduced chi-square; > 0 also weights for noisy locked readings.
+    noise_std: 0.0
+    # Fewest readings a calibration runs on (>= 1; the fit needs at least one per free
+    # parameter, priors and height references included).
+    min_readings: 12
+    # Levenberg-Marquardt iterations allowed per calibration (>= 1).
+    max_iterations: 100
+    # Parameters held at their current values when a calibrate request names none, from
+    # alpha beta r_p l1 l2 l3 gamma1 gamma2 gamma3 d01 d02 d03 (default: none), e.g.
+    # fixed_parameters: [d01]
+    # Absolute references (YAML for prs3_calibration.calibration.load_references: `priors:`
+    # e.g. a homing d01, `heights:` platform heights at encoder triples); '' for none.
+    reference_file: ''
+    # Plausible range [low, high] of every encoder reading; readings outside are rejected.
+    position_limits: [-1.0, 1.0]
