@@ -30,6 +30,8 @@ from prs3_calibration.plan import Plan
 from prs3_calibration.planning import (
     AccuracyPrediction, candidate_configurations, grid_plan, optimal_plan, paper_plan, PoseError,
     predict_accuracy, validate)
+from prs3_calibration.simulator import (
+    ReleaseOutcome, ReleaseResult, simulate_plan, simulate_release, SimulationError)
 from prs3_calibration.singularity import (
     Folds, NoSingularityError, singular_reading, singular_reading_bisection,
     singular_reading_derivatives, solve_folds, trace_release)
@@ -44,4 +46,5 @@ __all__ = [
     'PARAMETER_NAMES', 'Plan', 'PoseError', 'predict_accuracy', 'Reading', 'singular_reading',
     'singular_reading_bisection', 'singular_reading_derivatives', 'SingularityDetector',
     'solve_folds', 'trace_release', 'UnreachablePoseError', 'validate',
+    'ReleaseOutcome', 'ReleaseResult', 'simulate_plan', 'simulate_release', 'SimulationError',
 ]
