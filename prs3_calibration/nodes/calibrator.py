@@ -61,6 +61,8 @@ PARAMETERS_TOPIC = 'calibration/parameters'
 PARAMETERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+#: Deep enough for a burst of readings (a replayed log) while each is fsync'd.
+READINGS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 BUSY_MESSAGE = ('a calibration is already running: request refused; call again when it has '
                 'finished (watch calibration/progress)')
 
@@ -125,8 +127,7 @@ class CalibratorNode(Node):
         self._parameters_pub = self.create_publisher(
             KinematicParametersMsg, PARAMETERS_TOPIC, PARAMETERS_QOS)
         self._readings_sub = self.create_subscription(
-            SingularReading, READINGS_TOPIC, self._on_reading,
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+            SingularReading, READINGS_TOPIC, self._on_reading, READINGS_QOS,
             callback_group=collect_group)
         self._calibrate_service = self.create_service(
             Calibrate, 'calibrate', self._on_calibrate, callback_group=ReentrantCallbackGroup())
