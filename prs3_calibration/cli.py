@@ -44,6 +44,17 @@ def _length(text):
     return value
 
 
+def _time_scale(text):
+    """Parse a time scale (simulated seconds per wall second, finite, >= 0) for argparse."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text!r}')
+    return value
+
+
 def _positive_int(text):
     try:
         value = int(text)
@@ -93,12 +104,12 @@ def build_parser():
                       help='encoder quantisation step, m (default 1e-7; 0 = none)')
     demo.add_argument('--plan', metavar='FILE',
                       help='plan YAML (default: the installed config/demo_plan.yaml)')
-    demo.add_argument('--time-scale', type=_length, default=0.0, metavar='X',
+    demo.add_argument('--time-scale', type=_time_scale, default=0.0, metavar='X',
                       help='simulated seconds per wall second (default 0: as fast as the '
                            'nodes keep up)')
     demo.add_argument('--out', metavar='DIR',
                       help='keep the dataset, calibrated YAML, plots and logs in DIR '
-                           '(default: a temporary folder, plots copied to ./demo_output)')
+                           '(default: a new temporary folder, kept; its path is printed)')
     demo.add_argument('--json', metavar='PATH', help='also write the summary as JSON to PATH')
     demo.add_argument('--no-reference', action='store_true',
                       help='calibrate without the d01 homing reference (shows the weak '
