@@ -71,6 +71,7 @@ DETECTOR_PARAMETERS = {
 DEFAULT_JOINT_NAMES = ['joint_0', 'joint_1', 'joint_2']
 DEFAULT_OUTPUT_TOPIC = 'singular_readings'
 INPUT_TOPIC = 'joint_states'
+EXECUTOR_KINDS = ('single_threaded', 'events')
 
 # Message-level rejections (before the detector sees a sample), logged once per kind.
 MESSAGE_REJECTION_KINDS = {
@@ -135,6 +136,13 @@ class DetectorNode(Node):
         output_topic = validated_topic('output_topic', self._declare(
             'output_topic', DEFAULT_OUTPUT_TOPIC, ParameterType.PARAMETER_STRING,
             'Topic for prs3_calibration_msgs/SingularReading (relative by default).'))
+        self.executor_kind = self._declare(
+            'executor', 'single_threaded', ParameterType.PARAMETER_STRING,
+            "Executor: 'single_threaded' (rclpy's default) or 'events' (rclpy's experimental "
+            'events executor, ~4x less CPU per message; for streams well above 1 kHz).')
+        if self.executor_kind not in EXECUTOR_KINDS:
+            raise ParameterError(f'executor must be one of {EXECUTOR_KINDS}, got '
+                                 f'{self.executor_kind!r}')
         queue_depth = self._declare(
             'queue_depth', 1000, ParameterType.PARAMETER_INTEGER,
             'Depth of the reliable joint_states subscription queue (>= 1).')
@@ -267,27 +275,46 @@ class DetectorNode(Node):
             f'm, fit RMS {reading.fit_rms * 1e6:.3f} um over {reading.samples} samples')
 
 
+def make_executor(node):
+    """Return the executor the node's ``executor`` parameter names."""
+    if node.executor_kind == 'events':
+        # rclpy's C++ events executor: ~4x less CPU per message, but experimental in Jazzy
+        # (fixes to it landed after the pinned rclpy), hence opt-in.
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def main(args=None):
     """Run the detector node until shutdown (SIGINT or SIGTERM); return the exit status."""
     rclpy.init(args=args)
+    node = executor = None
     try:
         node = DetectorNode()
-    except ParameterError as error:
-        print(f'detector: invalid parameter: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
+        executor = make_executor(node)
+        executor.add_node(node)
         # spin_once in a loop (not spin()) so that SIGTERM's shutdown ends the loop promptly.
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.2)
+    except ParameterError as error:
+        print(f'detector: invalid parameter: {error}', file=sys.stderr)
+        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Otherwise a signal during start-up invalidated the context: a clean stop.
     finally:
-        node.get_logger().info(node.summary())
-        executor.shutdown()
-        node.destroy_node()
+        if node is not None:
+            if rclpy.ok():
+                node.get_logger().info(node.summary())
+            else:   # after a signal the context is gone and the logger cannot reach /rosout
+                print(f'[{node.get_fully_qualified_name()}] {node.summary()}', flush=True)
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
