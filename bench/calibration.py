@@ -118,6 +118,7 @@ def accuracy(nominal, true, runs, noises, seed=0):
     print(f'uncalibrated (nominal model): {before * 1e6:.0f} um')
     print(f'{"plan":<14} {"noise":>6} {"reference":<10} {"predicted um":>13} '
           f'{"Monte Carlo um":>15} {"failed":>7}')
+    print('(failed: runs whose fit failed or whose model cannot command the working space)')
     rng = np.random.default_rng(seed)
     for name, plan in plans.items():
         for noise in noises:
@@ -130,12 +131,10 @@ def accuracy(nominal, true, runs, noises, seed=0):
                     try:
                         result = calibrate(readings_of(true, plan, noise, rng), initial,
                                            fixed=fixed, noise_std=noise)
-                    except ValueError:
+                        failed += not result.success
+                        errors.append(validate(result.parameters, true).rms_position)
+                    except ValueError:     # no result, or a model too wrong to command poses
                         failed += 1
-                        continue
-                    if not result.success:
-                        failed += 1
-                    errors.append(validate(result.parameters, true).rms_position)
                 mc = np.sqrt(np.mean(np.square(errors))) if errors else float('nan')
                 print(f'{name:<14} {noise * 1e6:>4.0f}um {"d01 known" if fixed else "none":<10} '
                       f'{predicted * 1e6:>13.1f} {mc * 1e6:>15.1f} {failed:>7}')
