@@ -188,7 +188,7 @@ class SingularityDetector:
     Feed samples one at a time with :meth:`update`; it returns the readings completed by that
     sample (usually none, at most one). Memory is bounded by ``buffer_size`` samples.
 
-    States: *settling* (waiting until every joint has stayed within ``lock_tolerance`` of a
+    States: *settling* (waiting until every joint has stayed within ``lock_tolerance / 2`` of a
     reference for ``rest_time``), *rest*, *releasing* (exactly one joint left its rest value
     upwards, the others stay locked), *confirming* (the peak is passed, waiting for the samples
     after it that the fit window needs). Anything else (two or three joints moving, one joint
@@ -221,7 +221,9 @@ class SingularityDetector:
     max_fit_rms:
         Largest accepted RMS of the fit residuals, metres.
     rest_time:
-        Time every joint must stay within ``lock_tolerance`` before a release counts, seconds.
+        Time every joint must stay within ``lock_tolerance / 2`` of one value before a release
+        counts, seconds; the rest values (references of the lock check and of the rise) are
+        the means of the still samples.
     stall_time:
         A release whose maximum is older than this without a retraction of ``fit_drop`` is
         abandoned (stalled, or stopped at a limit), seconds.
@@ -237,7 +239,7 @@ class SingularityDetector:
 
     def __init__(self, joint_count=3, lock_tolerance=2e-5, min_rise=1e-3, fit_window=0.2,
                  fit_drop=2e-4, max_fit_drop=5e-4, fit_degree=4, min_fit_samples=9,
-                 max_fit_rms=5e-6, rest_time=0.01, stall_time=0.25, max_release_time=20.0,
+                 max_fit_rms=5e-6, rest_time=0.02, stall_time=0.25, max_release_time=20.0,
                  max_gap=0.05, buffer_size=2048):
         self.joint_count = _require_int('joint_count', joint_count, 2)
         self.lock_tolerance = _require_positive('lock_tolerance', lock_tolerance, 'metres')
@@ -320,7 +322,7 @@ class SingularityDetector:
             if stamp - last > self.max_gap:
                 self.events['stream_gap'] += 1
                 self._buffer.clear()
-                self._settle(stamp, q)
+                self._settle(None, None)
         self._last_stamp = stamp
         self._buffer.append((stamp, *q))
         state = self._state
@@ -335,25 +337,42 @@ class SingularityDetector:
     # -- state machine ----------------------------------------------------------------------
 
     def _settle(self, stamp, q):
+        """Enter settling, with ``q`` (if given) the first sample of a still window."""
         self._state = _SETTLING
-        self._reference = q
-        self._settle_start = stamp
         self._released = None
+        self._window_first = q
+        self._window_start = stamp
+        self._window_sum = None if q is None else list(q)
+        self._window_count = 0 if q is None else 1
 
     def _on_settling(self, stamp, q):
-        reference = self._reference
-        tolerance = self.lock_tolerance
-        if reference is None or any(abs(a - b) > tolerance for a, b in zip(q, reference)):
-            self._reference = q
-            self._settle_start = stamp
-        elif stamp - self._settle_start >= self.rest_time:
+        # A still window: every joint within lock_tolerance / 2 of the window's first sample
+        # for rest_time. Half the tolerance so that the tail of a slowly ending move (whose
+        # remaining travel could exceed the tolerance from an early reference) does not pass.
+        first = self._window_first
+        half = 0.5 * self.lock_tolerance
+        if first is None or any(abs(a - b) > half for a, b in zip(q, first)):
+            self._settle(stamp, q)
+            return
+        self._accumulate(q)
+        if stamp - self._window_start >= self.rest_time:
             self._state = _REST
+
+    def _accumulate(self, q):
+        """Add a still sample to the rest reference (the mean of the still samples)."""
+        total = self._window_sum
+        for j, value in enumerate(q):
+            total[j] += value
+        self._window_count += 1
+        count = self._window_count
+        self._reference = [value / count for value in total]
 
     def _on_rest(self, stamp, q):
         reference = self._reference
         tolerance = self.lock_tolerance
         moving = [j for j in range(self.joint_count) if abs(q[j] - reference[j]) > tolerance]
         if not moving:
+            self._accumulate(q)
             return
         if len(moving) == 1 and q[moving[0]] > reference[moving[0]]:
             released = moving[0]

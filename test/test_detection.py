@@ -295,7 +295,9 @@ def test_ten_minutes_of_mixed_stream_finds_exactly_the_true_releases():
         # 1 um noise over >= 9 samples: the vertex is good to ~0.6 um (5 sigma bound here).
         assert abs(reading.q[joint] - true_q[joint]) < 3e-6
     events = detector.events
-    assert events['commanded_move'] >= 2 * len(stream.peaks)
+    # Per loop: three commanded moves (all, two, one joint down), which show either as such
+    # or, when one joint leads, as a release aborted by the next; and one locked-joint move.
+    assert events['commanded_move'] + events['aborted_locked_joint_moved'] >= 4 * len(stream.peaks)
     assert events['aborted_stalled'] + events['aborted_timeout'] >= 2 * len(stream.peaks)
     assert events['aborted_locked_joint_moved'] >= len(stream.peaks)
     assert events['aborted_rise_too_small'] >= len(stream.peaks)

@@ -24,7 +24,7 @@ import functools
 import numpy as np
 from prs3_calibration.detection import SingularityDetector
 from prs3_calibration.model import KinematicParameters
-from prs3_calibration.simulator import ReleaseOutcome, simulate_release
+from prs3_calibration.simulator import ReleaseOutcome, simulate_plan, simulate_release
 import pytest
 
 RATE_HZ = 1000.0
@@ -91,6 +91,29 @@ def test_bias_and_rms_at_0_1_um_noise_and_resolution_over_54_releases():
     assert errors.size >= 50
     assert abs(errors.mean()) <= 0.1e-6, errors.mean()
     assert np.sqrt(np.mean(errors ** 2)) <= 0.3e-6, np.sqrt(np.mean(errors ** 2))
+
+
+PLAN = [(0, (0.25, 0.27)), (1, (0.23, 0.28)), (2, (0.27, 0.24)), (0, (0.29, 0.29)),
+        (1, (0.26, 0.22)), (2, (0.30, 0.31)), (2, (0.30, 0.31))]
+
+
+def test_plan_stream_with_commanded_moves_gives_one_reading_per_release():
+    """A plan run as one stream: commanded moves (all joints) between releases."""
+    segments = list(simulate_plan(KinematicParameters.nominal(), PLAN, rate_hz=RATE_HZ,
+                                  encoder_resolution=1e-7, encoder_noise_std=1e-6, seed=5,
+                                  damping=30.0))
+    q = np.concatenate([segment.q for segment in segments])
+    t = np.arange(len(q)) / RATE_HZ
+    releases = [segment.release for segment in segments if segment.kind == 'release']
+    assert all(release.outcome == ReleaseOutcome.PASSED_FOLD for release in releases)
+    readings, detector = detect(t, q)
+    assert len(readings) == len(PLAN), detector.events
+    for reading, release in zip(readings, releases):
+        assert reading.released == release.released
+        # 1 um noise over >= 9 samples: the vertex is good to ~0.6 um (5 sigma bound here).
+        assert abs(reading.q[release.released] - release.true_peak) < 3e-6
+        locked = [j for j in range(3) if j != release.released]
+        np.testing.assert_allclose(reading.q[locked], release.q_locked, rtol=0, atol=1e-6)
 
 
 def concatenated(results):
