@@ -10,6 +10,9 @@
     output_topic: singular_readings
     # Depth of the reliable joint_states subscription (1 kHz streams need a deep queue).
     queue_depth: 1000
+    # single_threaded (rclpy's default, sustains ~3 kHz here) or events (rclpy's experimental
+    # events executor in Jazzy, ~4x less CPU per message: for streams much faster than 1 kHz).
+    executor: single_threaded
     # A joint within this distance of its rest value counts as locked (well above the noise).
     lock_tolerance: 2.0e-5
     # Smallest rise of the released joint from rest to its peak (> lock_tolerance).
@@ -24,9 +27,10 @@
     fit_degree: 4
     min_fit_samples: 9
     max_fit_rms: 5.0e-6
-    # All joints still for rest_time before a release counts; a release with no new maximum
-    # and no retraction for stall_time, or longer than max_release_time, is abandoned.
-    rest_time: 0.01
+    # All joints still (within lock_tolerance / 2) for rest_time before a release counts; a
+    # release with no new maximum and no retraction for stall_time, or longer than
+    # max_release_time, is abandoned.
+    rest_time: 0.02
     stall_time: 0.25
     max_release_time: 20.0
     # A gap between stamps longer than this abandons a release in progress.

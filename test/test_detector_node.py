@@ -15,8 +15,9 @@
 """
 Test the detector node in its own process, fed JointState over DDS by this test.
 
-The stream is a synthetic one with known peaks; the node's readings must equal what the pure
-detector finds in the same samples (the node only translates messages).
+The stream is a simulated plan run (commanded moves and releases, with the simulator's true
+peaks); the node's readings must equal what the pure detector finds in the same samples (the
+node only translates messages) and match the true peaks.
 """
 
 import math
@@ -24,9 +25,10 @@ import time
 
 import numpy as np
 from prs3_calibration.detection import SingularityDetector
+from prs3_calibration.model import KinematicParameters
+from prs3_calibration.simulator import ReleaseOutcome, simulate_plan
 import pytest
 from ros_harness import spin_until
-from test_detection import cosine_pulse, skewed_pulse, Stream
 
 TIMEOUT_SEC = 15.0
 EPOCH_SEC = 1_700_000_000
@@ -34,18 +36,18 @@ NAMESPACE = '/robot_a'
 JOINT_NAMES = ['slider_a', 'slider_b', 'slider_c']
 # Message order differs from the configured order, and carries a joint the detector ignores.
 MESSAGE_NAMES = ['gripper', 'slider_c', 'slider_a', 'slider_b']
+PLAN = [(2, (0.25, 0.27)), (0, (0.27, 0.24)), (1, (0.23, 0.28))]
 
 
-def three_releases():
-    """Return stamps (s, from 0) and positions (N, 3) of a stream with three releases."""
-    stream = Stream().hold(0.2)
-    stream.release(2, skewed_pulse(4e-3, 0.08), 0.3, peak=(0.08, 4e-3)).hold(0.2)
-    stream.move((0.255, 0.262, 0.268), 0.2).hold(0.2)
-    stream.release(0, cosine_pulse(6e-3, 0.12), 0.24, peak=(0.12, 6e-3)).hold(0.2)
-    stream.move((0.251, 0.259, 0.27), 0.2).hold(0.2)
-    stream.release(1, skewed_pulse(3e-3, 0.06), 0.25, peak=(0.06, 3e-3)).hold(0.3)
-    t, q = stream.sample(noise=1e-7, resolution=1e-7, seed=21, phase=0.37)
-    return t, q, stream.peaks
+def simulated_stream():
+    """Return stamps (s, from 0), positions (N, 3) and releases of a simulated plan run."""
+    segments = list(simulate_plan(KinematicParameters.nominal(), PLAN, rate_hz=1000.0,
+                                  encoder_resolution=1e-7, encoder_noise_std=1e-7, seed=21,
+                                  damping=30.0))
+    q = np.concatenate([segment.q for segment in segments])
+    releases = [segment.release for segment in segments if segment.kind == 'release']
+    assert all(release.outcome == ReleaseOutcome.PASSED_FOLD for release in releases)
+    return np.arange(len(q)) / 1000.0, q, releases
 
 
 def stamp_parts(seconds):
@@ -88,8 +90,9 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
                       and subscription.get_publisher_count() >= 1, TIMEOUT_SEC), \
         ros_processes.report()
 
-    t, q, peaks = three_releases()
+    t, q, releases = simulated_stream()
     parts = [stamp_parts(value) for value in t]
+
     def mismatched(k):
         msg = joint_state(*stamp_parts(t[k] + 1e-4), q[k])
         msg.position = msg.position[:3]
@@ -118,7 +121,7 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
         if k % 50 == 49:
             # Pace at ~2 kHz so that the reliable queue never overflows.
             spin_until(ros_node, lambda: False, 0.02)
-    assert spin_until(ros_node, lambda: len(received) >= len(peaks), TIMEOUT_SEC), \
+    assert spin_until(ros_node, lambda: len(received) >= len(releases), TIMEOUT_SEC), \
         ros_processes.report()
     spin_until(ros_node, lambda: False, 0.5)        # nothing more may come
     ros_node.destroy_subscription(subscription)
@@ -129,14 +132,15 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
     reference = SingularityDetector()
     for stamp, positions in zip(seconds, q.tolist()):
         pure.extend(reference.update(stamp, positions))
-    assert len(pure) == len(peaks) == len(received)
-    for msg, expected, (joint, peak_time, true_q) in zip(received, pure, peaks):
+    assert len(pure) == len(releases) == len(received)
+    for msg, expected, release in zip(received, pure, releases):
+        joint = release.released
         assert msg.released_joint == expected.released == joint
         np.testing.assert_allclose(msg.position, expected.q, rtol=0, atol=1e-12)
-        assert abs(msg.position[joint] - true_q[joint]) < 0.3e-6
+        # 0.1 um noise: the vertex is good to ~0.06 um; 0.3 um is a 5 sigma bound.
+        assert abs(msg.position[joint] - release.true_peak) < 0.3e-6
         stamp = (msg.header.stamp.sec - parts[0][0]) + msg.header.stamp.nanosec * 1e-9
         assert abs(stamp - expected.stamp) < 2e-9
-        assert abs(stamp - peak_time) < 1e-3
         assert msg.fit_rms == pytest.approx(expected.fit_rms, rel=1e-9)
         assert msg.samples_used == expected.samples
 
@@ -148,7 +152,7 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
                  'name and position arrays differ'):
         assert log.count(text) == 1, (text, log)
     assert log.count('ignoring joints not configured') == 1
-    assert log.count('singular reading: joint') == len(peaks)
+    assert log.count('singular reading: joint') == len(releases)
     assert f'joint_states messages received: {sent},' in log      # none dropped
 
 

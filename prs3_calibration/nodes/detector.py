@@ -55,8 +55,8 @@ DETECTOR_PARAMETERS = {
     'min_fit_samples': (9, int, 'Fewest samples in the peak fit (>= fit_degree + 2).'),
     'max_fit_rms': (5e-6, float, 'Largest accepted RMS of the fit residuals, metres (> 0).'),
     'rest_time': (
-        0.01, float, 'Time all joints must stay within lock_tolerance before a release '
-        'counts, seconds (> 0).'),
+        0.02, float, 'Time all joints must stay within lock_tolerance / 2 of one value before '
+        'a release counts, seconds (> 0).'),
     'stall_time': (
         0.25, float, 'A release with no new maximum and no retraction for this long is '
         'abandoned (stall or limit), seconds (> 0).'),
