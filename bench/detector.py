@@ -20,9 +20,9 @@ the stream rate (target >= 50x of 1 kHz) and against a baseline run in this proc
 only checks and buffers each sample, the floor of any streaming detector written in Python.
 
 Node: a ``detector`` process fed sensor_msgs/JointState over DDS by this process, paced by the
-wall clock at 1 kHz and then faster. The node's shutdown summary gives the count of messages it
-received, compared with the count sent (target: none dropped at 1 kHz), and its CPU time gives
-the load per core. Run: ``python -m bench.detector`` (``--no-node`` for the pure part only).
+wall clock at 1 kHz and then faster, with each executor the node offers. The node's shutdown
+summary gives the count of messages it received, compared with the count sent (target: none
+dropped at 1 kHz), and its CPU time gives the load per core. Run: ``python -m bench.detector`` (``--no-node`` for the pure part only).
 """
 
 import argparse
@@ -118,13 +118,14 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def feed_node(processes, node, rate_hz, seconds, t, q):
+def feed_node(processes, node, executor, rate_hz, seconds, t, q):
     """Start a detector, publish ``seconds`` of the stream at ``rate_hz``; return the counts."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from ros_harness import spin_until
     from sensor_msgs.msg import JointState
 
-    detector = processes.start('detector', name=f'detector-{rate_hz:.0f}Hz')
+    detector = processes.start('detector', '--ros-args', '-p', f'executor:={executor}',
+                               name=f'detector-{executor}-{rate_hz:.0f}Hz')
     publisher = node.create_publisher(
         JointState, 'joint_states', QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     if not spin_until(node, lambda: publisher.get_subscription_count() >= 1, 15.0):
@@ -157,7 +158,8 @@ def feed_node(processes, node, rate_hz, seconds, t, q):
     return count, count / wall, received, readings, cpu / wall
 
 
-def bench_node(seconds=10.0, rates=(1000.0, 2000.0, 5000.0)):
+def bench_node(seconds=10.0, rates=(1000.0, 3000.0, 10000.0),
+               executors=('single_threaded', 'events')):
     """Feed a detector process at each publish rate; print messages sent and received."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
     import rclpy
@@ -172,16 +174,17 @@ def bench_node(seconds=10.0, rates=(1000.0, 2000.0, 5000.0)):
         rclpy.init(context=context, domain_id=domain_id)
         node = rclpy.create_node('bench_detector_feed', context=context)
         try:
-            print(f'detector node: {seconds:.0f} s of stream ({int(seconds)} releases) per rate, '
+            print(f'detector node: {seconds:.0f} s of stream ({int(seconds)} releases) per run, '
                   f'reliable QoS depth 1000')
-            print('  publish rate   sent/s     sent  received  dropped  readings  node CPU  '
-                  'rate / 1 kHz')
-            for rate in rates:
-                sent, sent_rate, received, readings, load = feed_node(
-                    processes, node, rate, seconds, t, q)
-                print(f'  {rate:8.0f} Hz  {sent_rate:8.0f}  {sent:7d}  {received:8d}  '
-                      f'{sent - received:7d}  {readings:8d}  {100 * load:6.1f} %  '
-                      f'{sent_rate / STREAM_RATE_HZ:8.1f}')
+            print('  executor         publish rate  sent/s    sent  received  dropped  readings'
+                  '  node CPU  rate / 1 kHz')
+            for executor in executors:
+                for rate in rates:
+                    sent, sent_rate, received, readings, load = feed_node(
+                        processes, node, executor, rate, seconds, t, q)
+                    print(f'  {executor:15s}  {rate:8.0f} Hz  {sent_rate:6.0f}  {sent:6d}  '
+                          f'{received:8d}  {sent - received:7d}  {readings:8d}  '
+                          f'{100 * load:6.1f} %  {sent_rate / STREAM_RATE_HZ:8.1f}')
             print('  (node CPU: share of one core while fed; 1 kHz target: dropped = 0)')
         finally:
             processes.stop_all()

@@ -223,7 +223,7 @@ class SingularityDetector:
     rest_time:
         Time every joint must stay within ``lock_tolerance / 2`` of one value before a release
         counts, seconds; the rest values (references of the lock check and of the rise) are
-        the means of the still samples.
+        the mean over that still window, then over each following rest_time while at rest.
     stall_time:
         A release whose maximum is older than this without a retraction of ``fit_drop`` is
         abandoned (stalled, or stopped at a limit), seconds.
@@ -357,9 +357,12 @@ class SingularityDetector:
         self._accumulate(q)
         if stamp - self._window_start >= self.rest_time:
             self._state = _REST
+            self._window_sum = [0.0] * self.joint_count
+            self._window_count = 0
+            self._window_start = stamp
 
     def _accumulate(self, q):
-        """Add a still sample to the rest reference (the mean of the still samples)."""
+        """Add a still sample to the rest reference (the mean of the still window)."""
         total = self._window_sum
         for j, value in enumerate(q):
             total[j] += value
@@ -372,7 +375,18 @@ class SingularityDetector:
         tolerance = self.lock_tolerance
         moving = [j for j in range(self.joint_count) if abs(q[j] - reference[j]) > tolerance]
         if not moving:
-            self._accumulate(q)
+            # Track the rest values by block means over rest_time: a joint may still creep
+            # (the tail of a slow move) at a speed the still-window test lets pass.
+            total = self._window_sum
+            for j, value in enumerate(q):
+                total[j] += value
+            self._window_count += 1
+            if stamp - self._window_start >= self.rest_time:
+                count = self._window_count
+                self._reference = [value / count for value in total]
+                self._window_sum = [0.0] * self.joint_count
+                self._window_count = 0
+                self._window_start = stamp
             return
         if len(moving) == 1 and q[moving[0]] > reference[moving[0]]:
             released = moving[0]
