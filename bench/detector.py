@@ -22,7 +22,9 @@ only checks and buffers each sample, the floor of any streaming detector written
 Node: a ``detector`` process fed sensor_msgs/JointState over DDS by this process, paced by the
 wall clock at 1 kHz and then faster, with each executor the node offers. The node's shutdown
 summary gives the count of messages it received, compared with the count sent (target: none
-dropped at 1 kHz), and its CPU time gives the load per core. Run: ``python -m bench.detector`` (``--no-node`` for the pure part only).
+dropped at 1 kHz), and its CPU time gives the load per core.
+
+Run: ``python -m bench.detector`` (``--no-node`` for the pure part only).
 """
 
 import argparse
