@@ -774,8 +774,8 @@ class Segment:
     """
     A piece of a plan run: a commanded move or a release, sampled at the encoder rate.
 
-    `kind` 'move' or 'release'; `index` the release's position in the plan (a move leads to
-    release `index`); `q` (N, 3) reported readings (m), `velocity` (N, 3) m/s, samples at
+    `kind` 'move', 'hold' or 'release'; `index` the release's position in the plan (a move
+    or a hold leads to release `index`); `q` (N, 3) reported readings (m), `velocity` (N, 3) m/s, samples at
     k / rate_hz from the segment start; `release` the ReleaseResult (releases only), `error`
     the reason a release could not be simulated (then `q` is empty and the robot stays put).
     """
@@ -797,7 +797,7 @@ def _simulate_release_of_vector(vector, *arguments, **keywords):
 
 def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
                   encoder_noise_std=0.0, seed=None, move_speed=0.2, initial=None,
-                  executor=None, lookahead=2, **physics):
+                  executor=None, lookahead=2, wait_hold=None, **physics):
     """
     Yield the Segments of a plan run, in order.
 
@@ -807,8 +807,10 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
     starts at (default: the first release start). `seed` an int, None or a numpy SeedSequence:
     each release and the moves draw their noise from children of it, so a run is reproducible
     whichever way it is computed. `executor` a concurrent.futures Executor to simulate up to
-    `lookahead` releases ahead in other processes (default: each when reached, here). Other
-    options as in :func:`simulate_release`.
+    `lookahead` releases ahead in other processes (default: each when reached, here);
+    `wait_hold` (s) if given: while the next release is not ready, yield 'hold' segments of
+    that length at the start pose instead of blocking (the robot waits for its controller).
+    Other options as in :func:`simulate_release`.
     """
     releases = list(plan)
     physics_options = ReleasePhysics.from_options(physics)
@@ -848,6 +850,12 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
                 move.q_true, encoder_resolution, encoder_noise_std, move_rng), move.velocity,
                 released, q_locked)
             pose = target
+        if executor is not None and wait_hold is not None:
+            count = max(1, int(round(wait_hold * rate_hz)))
+            while not ahead[index].done():
+                q = encoder_readings(np.tile(pose, (count, 1)), encoder_resolution,
+                                     encoder_noise_std, move_rng)
+                yield Segment('hold', index, q, np.zeros_like(q), released, q_locked)
         try:
             if executor is None:
                 arguments, keywords = job(index)
