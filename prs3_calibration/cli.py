@@ -104,9 +104,9 @@ def build_parser():
                       help='encoder quantisation step, m (default 1e-7; 0 = none)')
     demo.add_argument('--plan', metavar='FILE',
                       help='plan YAML (default: the installed config/demo_plan.yaml)')
-    demo.add_argument('--time-scale', type=_time_scale, default=0.0, metavar='X',
-                      help='simulated seconds per wall second (default 0: as fast as the '
-                           'nodes keep up)')
+    demo.add_argument('--time-scale', type=_time_scale, default=2.0, metavar='X',
+                      help='simulated seconds per wall second (default 2; 0: as fast as '
+                           'driver_sim can publish, faster than the detector keeps up)')
     demo.add_argument('--out', metavar='DIR',
                       help='keep the dataset, calibrated YAML, plots and logs in DIR '
                            '(default: a new temporary folder, kept; its path is printed)')

@@ -35,7 +35,7 @@ import tempfile
 import time
 
 import numpy as np
-from prs3_calibration.dataset import load_readings
+from prs3_calibration.dataset import ReadingDataset
 from prs3_calibration.model import KinematicParameters, PARAMETER_NAMES
 from prs3_calibration.paths import config_file
 from prs3_calibration.plan import Plan
@@ -46,7 +46,7 @@ from prs3_calibration.solve import solve, solve_settings
 #: Standard deviation (m) of the homing reference for d01 given to the calibrator.
 HOMING_STD = 1e-7
 NODE_START_TIMEOUT_SEC = 30.0
-READINGS_AFTER_PLAN_SEC = 10.0
+READINGS_AFTER_PLAN_SEC = 3.0
 STOP_TIMEOUT_SEC = 5.0
 EVENTS_TOPIC = 'driver_sim/events'
 
@@ -83,8 +83,15 @@ class NodeGroup:
         self.processes = {}
 
     def start(self, name, parameters):
-        """Start console script `name` with ROS parameters {name: value}."""
+        """
+        Start console script `name` with its installed parameter file and `parameters`.
+
+        The file is ``config/<name>.yaml`` when the package has one (what a launch file would
+        pass); `parameters` {name: value} override it.
+        """
         arguments = ['--ros-args']
+        with contextlib.suppress(FileNotFoundError):
+            arguments += ['--params-file', str(config_file(f'{name}.yaml'))]
         for key, value in parameters.items():
             arguments += ['-p', f'{key}:={value}']
         with open(self.log_dir / f'{name}.log', 'wb') as log:
@@ -164,6 +171,43 @@ def write_references(path, truth):
     return Path(path)
 
 
+def match_releases(events, stored):
+    """
+    Pair each finished release with the singular reading whose stamp falls inside it.
+
+    `events`: the driver's event dicts; `stored`: StoredReadings. Return a list of
+    (release index, released joint, locked (2,) m, true peak m or None, reading or None).
+    """
+    started = {e['index']: e for e in events if e.get('event') == 'release_started'}
+    pairs = []
+    for event in events:
+        if event.get('event') != 'release_finished' or event.get('outcome') != 'passed_fold':
+            continue
+        begin = started.get(event['index'], {}).get('stamp', -np.inf)
+        inside = [r for r in stored if r.released == event['released']
+                  and begin <= r.stamp[0] + r.stamp[1] * 1e-9 <= event['end_stamp']]
+        pairs.append((event['index'], event['released'], event['locked'],
+                      event.get('true_peak'), inside[0] if inside else None))
+    return pairs
+
+
+def detection_summary(pairs):
+    """Return lines on how many releases the detector caught and how close it came."""
+    caught = [(truth, r) for _, _, _, truth, r in pairs if r is not None and truth is not None]
+    lines = [f'detector: {sum(r is not None for *_, r in pairs)} of {len(pairs)} releases '
+             f'that passed their fold gave a singular reading']
+    if caught:
+        errors = np.array([r.q[r.released] - truth for truth, r in caught])
+        lines.append(f'  detected - true peak (simulator ground truth): RMS '
+                     f'{np.sqrt(np.mean(errors ** 2)) * 1e6:.3g} um, max '
+                     f'{np.max(np.abs(errors)) * 1e6:.3g} um')
+    for index, joint, locked, _, reading in pairs:
+        if reading is None:
+            lines.append(f'  WARNING: no reading for release {index + 1} (joint {joint}, '
+                         f'locked {locked} m)')
+    return lines
+
+
 class Collector:
     """What the demo's client node hears: progress, driver events, published parameters."""
 
@@ -213,7 +257,9 @@ def run_nodes(args, files, domain):
             'nominal_file': files['nominal'], 'dataset_file': files['dataset'],
             'output_file': files['output'], 'noise_std': args.noise,
             'reference_file': files['references'] or ''})
-        nodes.start('detector', {})
+        # The events executor needs ~4x less CPU per message: headroom for a loaded machine
+        # and for streams above 1 kHz (time_scale > 1).
+        nodes.start('detector', {'executor': 'events'})
         nodes.start('driver_sim', {
             'robot_file': files['truth'], 'plan_file': files['plan'],
             'encoder_noise_std': args.noise, 'encoder_resolution': args.resolution,
@@ -338,6 +384,7 @@ def run(args):
 def _report(args, files, nominal, truth, estimate, std_dev, before, after, collector):
     from prs3_calibration.plots import plot_convergence, plot_pose_errors, plot_residuals
 
+    stored = ReadingDataset(files['dataset'], repair=False).readings
     _say()
     _say(parameter_table(estimate.as_vector(), std_dev, nominal.as_vector(), truth.as_vector()))
     _say('(error = estimate - true; err/std in reported standard deviations)')
@@ -350,14 +397,20 @@ def _report(args, files, nominal, truth, estimate, std_dev, before, after, colle
          f'({after.vertical_offset * 1e6:+.3g} um): RMS '
          f'{after.rms_position_relative * 1e6:.4g} um')
     _say(f'  improvement: {before.rms_position / after.rms_position:.0f}x')
+    for line in detection_summary(match_releases(collector.events, stored)):
+        _say(line)
     # The offline solve of the saved dataset, as `prs3-calib solve` runs it.
-    readings = load_readings(files['dataset'])
+    readings = [r.reading() for r in stored]
     settings = solve_settings((), files['references'], args.noise)
     offline = solve(readings, nominal, settings)
     identical = np.array_equal(offline.parameters.as_vector(), estimate.as_vector())
     _say(f'offline `prs3-calib solve` of {files["dataset"].name}: '
          + ("identical to the node's result" if identical else
             "DIFFERS from the node's result"))
+    if args.noise:
+        _say(f'fit RMS residual {offline.rms_residual * 1e6:.3g} um for the assumed reading '
+             f'noise {args.noise * 1e6:.3g} um (--noise): the peak fit of the detector averages '
+             f'samples, so where the residual is smaller the std devs above are upper bounds')
     released = [r.released for r in readings]
     plots = [
         plot_residuals(files['out'] / 'residuals.png', released, offline.residuals,
