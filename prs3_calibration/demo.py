@@ -47,6 +47,7 @@ from prs3_calibration.solve import solve, solve_settings
 HOMING_STD = 1e-7
 NODE_START_TIMEOUT_SEC = 30.0
 READINGS_AFTER_PLAN_SEC = 3.0
+CONNECT_SETTLE_SEC = 1.0
 STOP_TIMEOUT_SEC = 5.0
 EVENTS_TOPIC = 'driver_sim/events'
 
@@ -276,10 +277,13 @@ def run_nodes(args, files, domain):
                         and graph.count_subscribers('singular_readings') >= 1
                         and graph.count_publishers(EVENTS_TOPIC) >= 1)
             _wait(session, nodes, connected, NODE_START_TIMEOUT_SEC, 'the three nodes to connect')
+            # The graph lists an endpoint before every peer has matched it: give the
+            # driver -> detector link a moment, or the first release may be missed.
+            session.spin_for(CONNECT_SETTLE_SEC)
             started = session.trigger('run_plan', NODE_START_TIMEOUT_SEC)
             if not started.success:
                 raise DemoError(f'driver_sim refused run_plan: {started.message}')
-            _say(f'plan started: {started.message}')
+            _say(f'driver_sim: {started.message}')
             _wait(session, nodes, lambda: collector.plan_complete is not None, args.timeout,
                   'the plan to complete')
             complete = collector.plan_complete
@@ -291,7 +295,8 @@ def run_nodes(args, files, domain):
                       READINGS_AFTER_PLAN_SEC, 'the last readings')
             if collector.readings < passed:
                 _say(f'WARNING: {collector.readings} readings stored for {passed} releases '
-                     f'that passed their fold (see {nodes.log_dir})')
+                     f'that passed their fold (detector summary below; logs in '
+                     f'{nodes.log_dir})')
             _say(f'calling calibrate on {collector.readings} readings ...')
             response = session.calibrate(wait_sec=NODE_START_TIMEOUT_SEC,
                                          timeout_sec=args.timeout)
@@ -356,6 +361,10 @@ def run(args):
         response, collector = run_nodes(args, files, domain)
     success = bool(response.success)
     _say(('calibration succeeded: ' if success else 'CALIBRATION FAILED: ') + response.message)
+    stored = (ReadingDataset(files['dataset'], repair=False).readings
+              if files['dataset'].exists() else [])
+    for line in detection_summary(match_releases(collector.events, stored)):
+        _say(line)
     summary = {'success': success, 'parameter_names': list(PARAMETER_NAMES),
                'nominal': nominal.as_vector().tolist(), 'estimate': None, 'std_dev': None,
                'true': truth.as_vector().tolist(), 'readings': int(collector.readings),
@@ -371,7 +380,8 @@ def run(args):
                        readings=int(response.readings_used),
                        pose_error_after=after.rms_position,
                        pose_error_after_relative=after.rms_position_relative)
-        _report(args, files, nominal, truth, estimate, std_dev, before, after, collector)
+        _report(args, files, nominal, truth, estimate, std_dev, before, after, collector,
+                stored)
     else:
         _say(f'pose error with the nominal parameters: {before.rms_position * 1e6:.4g} um RMS')
     if args.json:
@@ -381,10 +391,9 @@ def run(args):
     return success
 
 
-def _report(args, files, nominal, truth, estimate, std_dev, before, after, collector):
+def _report(args, files, nominal, truth, estimate, std_dev, before, after, collector, stored):
     from prs3_calibration.plots import plot_convergence, plot_pose_errors, plot_residuals
 
-    stored = ReadingDataset(files['dataset'], repair=False).readings
     _say()
     _say(parameter_table(estimate.as_vector(), std_dev, nominal.as_vector(), truth.as_vector()))
     _say('(error = estimate - true; err/std in reported standard deviations)')
@@ -397,8 +406,6 @@ def _report(args, files, nominal, truth, estimate, std_dev, before, after, colle
          f'({after.vertical_offset * 1e6:+.3g} um): RMS '
          f'{after.rms_position_relative * 1e6:.4g} um')
     _say(f'  improvement: {before.rms_position / after.rms_position:.0f}x')
-    for line in detection_summary(match_releases(collector.events, stored)):
-        _say(line)
     # The offline solve of the saved dataset, as `prs3-calib solve` runs it.
     readings = [r.reading() for r in stored]
     settings = solve_settings((), files['references'], args.noise)

@@ -57,12 +57,12 @@ def plot_residuals(path, released, residuals, noise_std=None):
 
 
 def plot_convergence(path, costs):
-    """Write the least-squares cost per LM iteration (log scale) to `path`."""
+    """Write the readings' cost 0.5 sum(r^2) (m^2) per LM iteration (log scale) to `path`."""
     pyplot = _pyplot()
     figure, axes = pyplot.subplots(figsize=(6, 3.5))
     iterations = np.arange(1, len(costs) + 1)
     axes.semilogy(iterations, np.maximum(np.asarray(costs, dtype=float), 1e-300), 'o-')
-    axes.set(xlabel='iteration', ylabel='cost 0.5 sum(r^2) (weighted)',
+    axes.set(xlabel='iteration', ylabel='cost 0.5 sum(r^2) (m^2)',
              title='Levenberg-Marquardt convergence')
     axes.grid(True, which='both', alpha=0.3)
     return _save(pyplot, figure, path)

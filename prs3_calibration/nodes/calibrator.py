@@ -88,6 +88,16 @@ def default_nominal_file():
         return ''
 
 
+def reading_cost(count, rms):
+    """
+    Return the cost 0.5 sum(r^2) (m^2) of `count` reading residuals of RMS `rms` (m).
+
+    What CalibrationProgress.cost reports: the solver's own cost is weighted (dimensionless)
+    and includes priors and references.
+    """
+    return 0.5 * count * rms * rms
+
+
 def parameters_message(params):
     """Return a KinematicParameters message for a 12-vector or KinematicParameters."""
     v = params.as_vector() if isinstance(params, KinematicParameters) else params
@@ -402,14 +412,15 @@ class CalibratorNode(Node):
                    f'{result.reference}; {details}'
                    + (f'; wrote {self.output_file}' if self.output_file else ''))
         self.get_logger().info(message)
-        cost = result.cost_history[-1] if result.cost_history else 0.0
+        cost = reading_cost(result.readings_used, result.rms_residual)
         self.publish_progress(CalibrationProgress.SUCCEEDED, result.iterations, cost,
                               result.rms_residual, message, readings=result.readings_used)
         return self._answer(response, True, message, result)
 
-    def _on_iteration(self, iteration, cost, rms):
+    def _on_iteration(self, iteration, weighted_cost, rms):
         if self.stopping.is_set():
             raise _Cancelled()
+        cost = reading_cost(self._running_readings, rms)
         self.publish_progress(CalibrationProgress.RUNNING, iteration, cost, rms,
                               readings=self._running_readings)
 
