@@ -350,14 +350,20 @@ class DriverSimNode(Node):
         """Queue a plan segment's samples and events; return whether it holds samples."""
         base = {'index': segment.index, 'count': len(self.settings.plan),
                 'released': segment.released, 'locked': [float(v) for v in segment.q_locked]}
+        # Never publish NaN: a non-finite segment (a simulation fault) is not published.
+        finite = np.all(np.isfinite(segment.q)) and np.all(np.isfinite(segment.velocity))
         if segment.kind in ('move', 'hold'):
+            if not finite:
+                self.get_logger().error(f'dropping a non-finite {segment.kind} (simulator fault)')
+                return False
             self.pending.append(_Block(segment.q, segment.velocity))
             return True
         outcomes = self.plan_summary['outcomes']
-        if segment.error:
+        error = segment.error or ('' if finite else 'non-finite samples (simulator fault)')
+        if error:
             outcomes['failed'] = outcomes.get('failed', 0) + 1
             self.pending.append(_Block.event_only(
-                dict(base, event='release_finished', outcome='failed', reason=segment.error)))
+                dict(base, event='release_finished', outcome='failed', reason=error)))
             return False
         result = segment.release
         first = self.sample_count + sum(block.remaining for block in self.pending)
@@ -438,23 +444,26 @@ class DriverSimNode(Node):
                 continue
             stop = min(len(block.q), block.offset + budget,
                        block.events[0][0] if block.events else len(block.q))
-            for k in range(block.offset, stop):
-                self._publish_sample(block.q[k], block.velocity[k])
+            self._publish_samples(block, stop)
             budget -= stop - block.offset
             block.offset = stop
         return wait
 
-    def _publish_sample(self, q, velocity):
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(velocity))):
-            self.get_logger().error('not publishing a non-finite sample (simulation fault)')
-            return
-        stamp_ns = self.epoch_ns + round(self.sample_count * self.period_ns)
+    def _publish_samples(self, block, stop):
+        """Publish the samples of `block` from its offset up to `stop` (finite: checked)."""
         msg = self.message
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        msg.position = q.tolist()
-        msg.velocity = velocity.tolist()
-        self.joint_publisher.publish(msg)
-        self.sample_count += 1
+        stamp = msg.header.stamp
+        publish = self.joint_publisher.publish
+        count = self.sample_count
+        for position, velocity in zip(block.q[block.offset:stop].tolist(),
+                                      block.velocity[block.offset:stop].tolist()):
+            stamp.sec, stamp.nanosec = divmod(
+                self.epoch_ns + round(count * self.period_ns), 1_000_000_000)
+            msg.position = position
+            msg.velocity = velocity
+            publish(msg)
+            count += 1
+        self.sample_count = count
 
     def step(self, executor):
         """Publish what is due, serve callbacks, and sleep until the next sample is due."""
