@@ -89,4 +89,3 @@ def test_noisy_encoders_within_4_sigma_and_100x_better_poses(ros_processes, tmp_
     for key in ('alpha', 'beta', 'r_p', 'l', 'gamma', 'd0', 'std_dev'):
         assert offline_yaml[key] == node_yaml[key], key
     assert offline_yaml['calibration']['readings_used'] == summary['readings']
-
