@@ -20,7 +20,9 @@ peaks); the node's readings must equal what the pure detector finds in the same 
 node only translates messages) and match the true peaks.
 """
 
+import json
 import math
+from pathlib import Path
 import time
 
 import numpy as np
@@ -31,6 +33,7 @@ import pytest
 from ros_harness import spin_until
 
 TIMEOUT_SEC = 15.0
+DRIVER_PLAN = Path(__file__).resolve().parent / 'data' / 'driver_sim_plan.yaml'
 EPOCH_SEC = 1_700_000_000
 NAMESPACE = '/robot_a'
 JOINT_NAMES = ['slider_a', 'slider_b', 'slider_c']
@@ -170,3 +173,43 @@ def test_invalid_parameters_stop_the_node_with_the_parameter_named(ros_processes
         time.sleep(0.05)
     assert process.poll() == 2, ros_processes.report()
     assert f'invalid parameter: {named}' in process.output()
+
+
+def test_driver_sim_to_detector_across_processes(ros_node, ros_processes):
+    """The simulated driver and the detector in their own processes: one reading per release."""
+    from prs3_calibration_msgs.msg import SingularReading
+    from std_msgs.msg import String
+
+    readings, events = [], []
+    reading_subscription = ros_node.create_subscription(
+        SingularReading, 'singular_readings', readings.append, 100)
+    ros_node.create_subscription(
+        String, 'driver_sim/events', lambda msg: events.append(json.loads(msg.data)), 100)
+    ros_processes.start('detector')
+    # The detector must listen before the plan starts, or it misses the first release.
+    assert spin_until(ros_node, lambda: ros_node.count_subscribers('joint_states') >= 1
+                      and reading_subscription.get_publisher_count() >= 1, TIMEOUT_SEC), \
+        ros_processes.report()
+    ros_processes.start(
+        'driver_sim', '--ros-args', '-p', f'plan_file:={DRIVER_PLAN}', '-p', 'auto_start:=true',
+        '-p', 'start_delay:=0.5', '-p', 'encoder_noise_std:=1e-7', '-p', 'seed:=3',
+        '-p', 'damping:=30.0')
+
+    def plan_done():
+        return any(event['event'] == 'plan_complete' for event in events)
+    assert spin_until(ros_node, plan_done, 60.0), ros_processes.report()
+    finished = [event for event in events if event['event'] == 'release_finished']
+    completed = [event for event in finished if event['outcome'] == 'passed_fold']
+    assert len(completed) == len(finished) >= 3, finished
+    assert spin_until(ros_node, lambda: len(readings) >= len(completed), 5.0), \
+        ros_processes.report()
+    spin_until(ros_node, lambda: False, 0.5)        # nothing more may come
+    assert len(readings) == len(completed)
+    for msg, event in zip(readings, completed):
+        assert msg.released_joint == event['released']
+        # 0.1 um noise: the vertex is good to ~0.06 um; 0.3 um is a 5 sigma bound.
+        assert abs(msg.position[event['released']] - event['true_peak']) < 0.3e-6
+        locked = [j for j in range(3) if j != event['released']]
+        np.testing.assert_allclose(msg.position[locked], event['locked'], rtol=0, atol=0.3e-6)
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        assert abs(stamp - event['peak_stamp']) < 1e-3
