@@ -268,7 +268,7 @@ class DriverSimNode(Node):
         self.sample_count = 0
         self.pose = self._first_start()
         self.plan_run = None          # generator of Segments while a plan runs
-        self.pending = []             # (q, velocity, events) blocks ready to publish
+        self.pending = []             # _Blocks of samples and events, in publishing order
         self.plan_summary = None
         self.pacing = None            # (wall seconds, sample count, samples per wall second)
         self.auto_start_at = time.monotonic() + s.start_delay if s.auto_start else None
@@ -336,7 +336,13 @@ class DriverSimNode(Node):
     def _next_block(self):
         """Queue the next block of samples: a plan segment, or a short idle hold."""
         while self.plan_run is not None:
-            segment = next(self.plan_run, None)
+            try:
+                segment = next(self.plan_run, None)
+            except Exception as error:     # e.g. a worker process died: end the plan, go on
+                self.get_logger().error(f'plan aborted: {type(error).__name__}: {error}')
+                self._drop_workers()
+                self._finish_plan(error=f'{type(error).__name__}: {error}')
+                break
             if segment is None:
                 self._finish_plan()
             elif self._queue_segment(segment):
@@ -381,15 +387,23 @@ class DriverSimNode(Node):
         outcomes[result.outcome.value] = outcomes.get(result.outcome.value, 0) + 1
         return True
 
-    def _finish_plan(self):
+    def _finish_plan(self, error=''):
         """Queue the plan_complete announcement after the plan's last sample."""
         summary = self.plan_summary
         simulated = (self.sample_count + sum(block.remaining for block in self.pending)
                      - summary['first_sample']) / self.settings.rate_hz
-        self.pending.append(_Block.event_only({
-            'event': 'plan_complete', 'count': len(self.settings.plan),
-            'outcomes': summary['outcomes'], 'simulated_sec': simulated}))
+        event = {'event': 'plan_complete', 'count': len(self.settings.plan),
+                 'outcomes': summary['outcomes'], 'simulated_sec': simulated}
+        if error:
+            event['error'] = error
+        self.pending.append(_Block.event_only(event))
         self.plan_run = None
+
+    def _drop_workers(self):
+        """Simulate in this process from now on (after a worker failure)."""
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.pool = None
 
     # -- publishing -------------------------------------------------------------------------
 
@@ -418,7 +432,8 @@ class DriverSimNode(Node):
             self.get_logger().info(
                 f'plan complete: {event["count"]} releases, outcomes {event["outcomes"]}, '
                 f'{event["simulated_sec"]:.2f} s simulated in {event["wall_sec"]:.2f} s wall '
-                f'({ratio:.1f}x real time)')
+                f'({ratio:.1f}x real time)' + (f'; ABORTED: {event["error"]}'
+                                              if 'error' in event else ''))
 
     def _due(self):
         """Return (samples due now, wall seconds until the next one is due)."""
