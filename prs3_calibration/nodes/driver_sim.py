@@ -429,11 +429,11 @@ class DriverSimNode(Node):
                 f'({event["reason"]})' + ('' if peak is None else f', true peak {peak:.9f} m'))
         else:
             ratio = event['simulated_sec'] / max(event['wall_sec'], 1e-9)
+            aborted = f'; ABORTED: {event["error"]}' if 'error' in event else ''
             self.get_logger().info(
                 f'plan complete: {event["count"]} releases, outcomes {event["outcomes"]}, '
                 f'{event["simulated_sec"]:.2f} s simulated in {event["wall_sec"]:.2f} s wall '
-                f'({ratio:.1f}x real time)' + (f'; ABORTED: {event["error"]}'
-                                              if 'error' in event else ''))
+                f'({ratio:.1f}x real time){aborted}')
 
     def _due(self):
         """Return (samples due now, wall seconds until the next one is due)."""
