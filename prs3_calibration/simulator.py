@@ -772,12 +772,13 @@ def commanded_move(q_from, q_to, rate_hz=1000.0, speed=0.2, min_duration=0.1):
 @dataclass(frozen=True)
 class Segment:
     """
-    A piece of a plan run: a commanded move or a release, sampled at the encoder rate.
+    A piece of a plan run: a commanded move, a hold or a release, at the encoder rate.
 
     `kind` 'move', 'hold' or 'release'; `index` the release's position in the plan (a move
-    or a hold leads to release `index`); `q` (N, 3) reported readings (m), `velocity` (N, 3) m/s, samples at
-    k / rate_hz from the segment start; `release` the ReleaseResult (releases only), `error`
-    the reason a release could not be simulated (then `q` is empty and the robot stays put).
+    or a hold leads to release `index`); `q` (N, 3) reported readings (m), `velocity` (N, 3)
+    m/s, samples at k / rate_hz from the segment start; `release` the ReleaseResult (releases
+    only), `error` the reason a release could not be simulated (then `q` is empty and the
+    robot stays put).
     """
 
     kind: str
