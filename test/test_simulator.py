@@ -306,3 +306,41 @@ def test_plan_run_strings_moves_and_releases_into_one_stream():
     again = [s.q for s in simulate_plan(ASYMMETRIC, plan.take([0, 1]), seed=4,
                                         encoder_noise_std=1e-6)]
     assert all(np.array_equal(a, b) for a, b in zip(noisy, again))
+
+
+class SlowExecutor:
+    """An executor whose futures report 'not done' to the first `polls` done() calls."""
+
+    def __init__(self, polls):
+        self.polls = polls
+
+    def submit(self, function, *arguments, **keywords):
+        from concurrent.futures import Future
+
+        future = Future()
+        future.set_result(function(*arguments, **keywords))
+        remaining = [self.polls]
+
+        def done():
+            remaining[0] -= 1
+            return remaining[0] < 0
+        future.done = done
+        return future
+
+
+def test_plan_run_with_an_executor_matches_the_serial_run_and_holds_while_waiting():
+    plan = Plan(np.array([0, 2]), np.array([[0.25, 0.27], [0.26, 0.24]]))
+    options = {'encoder_noise_std': 1e-6, 'seed': 8}
+    serial = list(simulate_plan(ASYMMETRIC, plan, **options))
+    waiting = list(simulate_plan(ASYMMETRIC, plan, executor=SlowExecutor(3), wait_hold=0.01,
+                                 **options))
+    assert [s.kind for s in waiting] == ['hold'] * 3 + ['release', 'move'] + ['hold'] * 3 + [
+        'release']
+    for hold in (s for s in waiting if s.kind == 'hold'):
+        assert hold.q.shape == (10, 3) and np.all(hold.velocity == 0.0)
+    start = waiting[3].release.q_true[0]
+    assert np.max(np.abs(waiting[0].q - start)) < 1e-5        # noise only, at the start pose
+    releases = [(s.q, s.release.true_peak) for s in serial if s.kind == 'release']
+    assert len(releases) == 2
+    for (q, peak), other in zip(releases, [s for s in waiting if s.kind == 'release']):
+        assert np.array_equal(q, other.q) and peak == other.release.true_peak
