@@ -71,7 +71,7 @@ def per_reading(function, items, repeats):
     return statistics.median(median_time(lambda: function(item), repeats) for item in items)
 
 
-# -- extended-precision reference ------------------------------------------------------------------
+# -- extended-precision reference -----------------------------------------------------------------
 def _fold_equations(k, released, q_locked, x):
     """Return (f01, f12, f20, det df/dlam) at x = (lam_0..2, q_released), in np.longdouble."""
     th = np.array([0.0, k[0], k[1]], dtype=np.longdouble)
@@ -99,7 +99,7 @@ def _fold_equations(k, released, q_locked, x):
 
 
 def reference_reading(params, released, q_locked, lam, q_released, iterations=5):
-    """Return the singular reading (np.longdouble, m) polished from a fold in extended precision."""
+    """Return the singular reading (np.longdouble, m), a fold polished in extended precision."""
     k = params.as_vector().astype(np.longdouble)
     locked = np.asarray(q_locked, dtype=np.longdouble)
     x = np.append(np.asarray(lam, dtype=np.longdouble), np.longdouble(q_released))
@@ -121,7 +121,7 @@ def max_error(values, reference):
     return float(np.max(np.abs(np.asarray(values, dtype=np.longdouble) - reference)))
 
 
-# -- the run ---------------------------------------------------------------------------------------
+# -- the run --------------------------------------------------------------------------------------
 def main(argv=None):
     """Run the benchmark and print the table and the ratios."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])

@@ -213,7 +213,7 @@ def assembled_poses(robot):
     return tuple(values[robot['assembled']] for values in robot['poses'])
 
 
-# -- tests ------------------------------------------------------------------------------------------
+# -- tests ----------------------------------------------------------------------------------------
 def test_closure_is_the_design_equation():
     rng = np.random.default_rng(1)
     for params in robots().values():
