@@ -810,7 +810,8 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
     whichever way it is computed. `executor` a concurrent.futures Executor to simulate up to
     `lookahead` releases ahead in other processes (default: each when reached, here);
     `wait_hold` (s) if given: while the next release is not ready, yield 'hold' segments of
-    that length at the start pose instead of blocking (the robot waits for its controller).
+    that length at the start pose instead of blocking (the robot waits for its controller);
+    0 yields empty 'hold' segments, for a caller that waits in its own way.
     Other options as in :func:`simulate_release`.
     """
     releases = list(plan)
@@ -852,7 +853,7 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
                 released, q_locked)
             pose = target
         if executor is not None and wait_hold is not None:
-            count = max(1, int(round(wait_hold * rate_hz)))
+            count = int(round(wait_hold * rate_hz)) if wait_hold > 0.0 else 0
             while not ahead[index].done():
                 q = encoder_readings(np.tile(pose, (count, 1)), encoder_resolution,
                                      encoder_noise_std, move_rng)

@@ -340,6 +340,9 @@ def test_plan_run_with_an_executor_matches_the_serial_run_and_holds_while_waitin
         assert hold.q.shape == (10, 3) and np.all(hold.velocity == 0.0)
     start = waiting[3].release.q_true[0]
     assert np.max(np.abs(waiting[0].q - start)) < 1e-5        # noise only, at the start pose
+    quiet = list(simulate_plan(ASYMMETRIC, plan, executor=SlowExecutor(2), wait_hold=0.0,
+                               **options))
+    assert [(s.kind, len(s.q)) for s in quiet if s.kind == 'hold'] == [('hold', 0)] * 4
     releases = [(s.q, s.release.true_peak) for s in serial if s.kind == 'release']
     assert len(releases) == 2
     for (q, peak), other in zip(releases, [s for s in waiting if s.kind == 'release']):

@@ -320,7 +320,10 @@ class DriverSimNode(Node):
             s.robot, s.plan, rate_hz=s.rate_hz, encoder_resolution=s.encoder_resolution,
             encoder_noise_std=s.encoder_noise_std, seed=self.seeds.spawn(1)[0],
             move_speed=s.move_speed, initial=self.pose, executor=self.pool,
-            lookahead=s.workers + 1, wait_hold=WAIT_HOLD_SEC,
+            lookahead=s.workers + 1,
+            # Paced, the robot holds still while a release is not ready; unpaced, the node
+            # waits without publishing (holds would only take CPU from the worker).
+            wait_hold=WAIT_HOLD_SEC if s.time_scale > 0.0 else 0.0,
             **{name: getattr(s.physics, name) for name in NODE_PHYSICS})
         self.plan_summary = {'outcomes': {}, 'first_sample': self.sample_count,
                              'wall_start': time.monotonic()}
@@ -345,6 +348,8 @@ class DriverSimNode(Node):
                 break
             if segment is None:
                 self._finish_plan()
+            elif segment.kind == 'hold' and len(segment.q) == 0:
+                return               # the next release is not ready: wait (see step)
             elif self._queue_segment(segment):
                 return
         count = max(1, int(round(IDLE_BLOCK_SEC * self.settings.rate_hz)))
@@ -450,6 +455,8 @@ class DriverSimNode(Node):
         while budget > 0:
             if not self.pending:
                 self._next_block()
+                if not self.pending:
+                    return MAX_SPIN_SEC / 2      # waiting for the worker
                 continue
             block = self.pending[0]
             while block.events and block.events[0][0] == block.offset:
