@@ -18,6 +18,9 @@
   <depend>builtin_interfaces</depend>
   <depend>prs3_calibration_msgs</depend>
 
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>domain_coordinator</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
