@@ -147,7 +147,7 @@ def build_parser():
     solve.add_argument('--nominal', metavar='FILE',
                        help='initial parameters YAML (default: the installed '
                             'config/nominal_robot.yaml)')
-    _add_fix(solve, 'hold these parameters at their initial values')
+    _add_fix(solve, 'hold these parameters at their initial values (give DATASET first)')
     solve.add_argument('--references', metavar='FILE',
                        help='absolute references YAML (priors: e.g. a homing d01; heights)')
     solve.add_argument('--noise', type=_length, metavar='STD',
