@@ -144,7 +144,7 @@ class DetectorNode(Node):
             raise ParameterError(f'executor must be one of {EXECUTOR_KINDS}, got '
                                  f'{self.executor_kind!r}')
         queue_depth = self._declare(
-            'queue_depth', 1000, ParameterType.PARAMETER_INTEGER,
+            'queue_depth', 20000, ParameterType.PARAMETER_INTEGER,
             'Depth of the reliable joint_states subscription queue (>= 1).')
         if isinstance(queue_depth, bool) or not isinstance(queue_depth, int) or queue_depth < 1:
             raise ParameterError(f'queue_depth must be an integer >= 1, got {queue_depth!r}')

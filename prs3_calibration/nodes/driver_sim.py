@@ -69,8 +69,9 @@ RUN_PLAN_SERVICE = 'run_plan'
 DEFAULT_JOINT_NAMES = ['joint_0', 'joint_1', 'joint_2']
 #: Samples published per burst before the node serves its service and events.
 BURST = 100
-#: Depth of the reliable joint_states history (1 s at 1 kHz).
-QUEUE_DEPTH = 1000
+#: Depth of the reliable joint_states history: 10 s of stream at 2 kHz (the demo's time scale 2)
+#: so a subscriber starved of CPU for seconds still receives every sample.
+QUEUE_DEPTH = 20000
 #: Length of the blocks of still samples published while idle, seconds.
 IDLE_BLOCK_SEC = 0.05
 #: Longest sleep in one loop, seconds (keeps the service and SIGTERM responsive).
