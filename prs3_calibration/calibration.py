@@ -37,7 +37,10 @@ import yaml
 UNKNOWN_NOISE_SCALE = 1e-6
 #: Condition number (column-scaled weighted Jacobian) above which a result carries a warning.
 CONDITION_WARNING = 1e4
-#: |studentised residual| above which a reading is reported as not reproducible.
+#: Smallest reading noise (m) assumed when it is estimated from the fit (no encoder resolves
+#: finer), so that noise-free data do not make every rounding error an outlier.
+UNRESOLVED_NOISE = 1e-9
+#: |studentised residual| / sigma above which a reading is reported as not reproducible.
 OUTLIER_SIGMA = 6.0
 #: Prior standard deviation (m) below which a prior on a d0 counts as a homing reference.
 HOMING_PRIOR_STD = 1e-5
@@ -202,7 +205,7 @@ class _Problem:
         self.priors = [(parameter_index(n), float(v), float(s)) for n, (v, s) in priors.items()]
         self.references = list(references)
         self.sigma = UNKNOWN_NOISE_SCALE if noise_std is None else float(noise_std)
-        self.errors_in_variables = noise_std is not None
+        self.noise_known = noise_std is not None
         self.progress = progress
         self.folds = None
         self.cache = {}
@@ -223,11 +226,9 @@ class _Problem:
         params = KinematicParameters.from_vector(k)
         folds = solve_folds(params, self.released, self.q_locked, warm=self.folds)
         self.folds = folds
-        if self.errors_in_variables:
-            # Effective variance: locked-reading noise propagates through dq*/dq_locked.
-            scale = self.sigma * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
-        else:
-            scale = np.full(self.measured.size, self.sigma)
+        # Effective variance (errors in variables): the locked readings' noise propagates
+        # through dq*/dq_locked. The weights' shape holds whether or not sigma is known.
+        scale = self.sigma * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
         rows = [(folds.q_star - self.measured) / scale]
         jacs = [folds.dq_dk / scale[:, None]]
         for index, value, std in self.priors:
@@ -300,13 +301,14 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
     `readings`: :class:`Reading` objects (or (released, q) pairs / dicts). `initial`: the
     KinematicParameters to start from (e.g. nominal). `fixed`: names held at `initial`.
     `priors`: {name: (value, std)} (m or rad). `references`: :class:`HeightReference` items.
-    `noise_std`: encoder noise (m); with it residuals are weighted, locked-reading noise
-    included (errors in variables), and the covariance is absolute; without it the covariance
-    is scaled by the fit's reduced chi-square. `progress(iteration, cost, rms_m)` is called
-    once per LM iteration; `max_iterations` bounds them (as 2 x max_iterations residual
-    evaluations, an LM iteration costing one or two). Returns :class:`CalibrationResult`;
-    raises CalibrationError when the inputs cannot be calibrated (too few readings, readings
-    the model cannot produce near `initial`, unknown names).
+    `noise_std`: reading noise (m); residuals are weighted for the locked readings' noise
+    too (errors in variables); with it the covariance is absolute, without it (None) it is
+    scaled by the fit's reduced chi-square, i.e. the noise is estimated from the residuals.
+    `progress(iteration, cost, rms_m)` is called once per LM iteration; `max_iterations`
+    bounds them (as 2 x max_iterations residual evaluations, an LM iteration costing one or
+    two). Returns :class:`CalibrationResult`; raises CalibrationError when the inputs cannot
+    be calibrated (too few readings, readings the model cannot produce near `initial`,
+    unknown names).
     """
     if not isinstance(initial, KinematicParameters):
         raise CalibrationError('initial must be a KinematicParameters')
@@ -378,7 +380,7 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     covariance = np.zeros((12, 12))
     if math.isfinite(condition):
         inverse = np.linalg.inv(jac.T @ jac)
-        if not problem.errors_in_variables:
+        if not problem.noise_known:
             dof = n_rows - n_free
             chi2 = float(residual @ residual)
             inverse *= chi2 / dof if dof > 0 else math.nan
@@ -402,14 +404,13 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     message = solution.message if isinstance(solution.message, str) else str(solution.message)
     if not success:
         message = f'Levenberg-Marquardt did not converge: {message}'
-    if problem.errors_in_variables:
-        suspects = _suspect_readings(residual, jac, len(readings))
-        if suspects:
-            success = False
-            worst = ', '.join(f'{differences[i] * 1e6:+.1f} um' for i in suspects)
-            message = (f'readings {suspects} cannot be reproduced by the model near the initial '
-                       f'parameters (studentised residual > {OUTLIER_SIGMA:g} sigma: {worst}); '
-                       'remove or re-measure them')
+    suspects = _suspect_readings(residual, jac, len(readings), problem.noise_known)
+    if suspects:
+        success = False
+        worst = ', '.join(f'{differences[i] * 1e6:+.1f} um' for i in suspects)
+        message = (f'readings {suspects} cannot be reproduced by the model near the initial '
+                   f'parameters (studentised residual > {OUTLIER_SIGMA:g} sigma: {worst}); '
+                   'remove or re-measure them')
     return CalibrationResult(
         parameters=params, std_dev=std_dev, covariance=covariance, correlation=correlation,
         condition_number=condition, weak_direction=weak,
@@ -419,18 +420,21 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
         cost_history=list(problem.cost_history))
 
 
-def _suspect_readings(residual, jac, count, most=5):
+def _suspect_readings(residual, jac, count, noise_known, most=5):
     """
     Return up to `most` reading indices whose studentised residual exceeds OUTLIER_SIGMA.
 
     Studentising (r_i / sqrt(1 - h_ii), h the hat matrix) keeps a gross error from hiding
-    behind the fit it has dragged along; the worst comes first.
+    behind the fit it has dragged along; the worst comes first. With the noise unknown, sigma
+    is estimated robustly (1.4826 x median), never below UNRESOLVED_NOISE.
     """
     q, _ = np.linalg.qr(jac)
     leverage = np.clip(np.sum(q ** 2, axis=1), 0.0, 1.0 - 1e-12)
     studentised = np.abs(residual / np.sqrt(1.0 - leverage))[:count]
+    sigma = 1.0 if noise_known else max(1.4826 * float(np.median(studentised)),
+                                        UNRESOLVED_NOISE / UNKNOWN_NOISE_SCALE)
     order = np.argsort(-studentised)
-    return [int(i) for i in order[:most] if studentised[i] > OUTLIER_SIGMA]
+    return [int(i) for i in order[:most] if studentised[i] > OUTLIER_SIGMA * sigma]
 
 
 def load_references(path):

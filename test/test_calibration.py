@@ -104,6 +104,21 @@ def test_progress_is_reported_every_iteration(unequal_plans):
     assert calls[-1][2] <= 1e-12
 
 
+def test_unknown_noise_is_estimated_from_the_residuals(unequal_plans):
+    plan = unequal_plans['nominal']
+    true = perturbed(NOMINAL)
+    initial = NOMINAL.replace(d01=true.d0[0])
+    readings = readings_of(true, plan, 3e-7, np.random.default_rng(11))
+    known = calibrate(readings, initial, fixed=['d01'], noise_std=3e-7)
+    estimated = calibrate(readings, initial, fixed=['d01'])
+    assert known.success and estimated.success
+    # Same estimate (same weights), std devs agree within the chi-square's sampling spread.
+    assert np.max(np.abs(known.parameters.as_vector() - estimated.parameters.as_vector())) < 1e-12
+    free = [PARAMETER_NAMES.index(n) for n in known.free]
+    ratio = estimated.std_dev[free] / known.std_dev[free]
+    assert np.all((ratio > 0.7) & (ratio < 1.3)) and np.ptp(ratio) < 1e-9
+
+
 def test_errors_in_variables_weighting_uses_the_locked_sensitivity():
     true = perturbed(NOMINAL)
     plan = paper_plan(NOMINAL)
@@ -134,9 +149,10 @@ def test_gross_outlier_fails_with_its_index(unequal_plans):
     q = readings[7].q.copy()
     q[readings[7].released] += 2e-3
     readings[7] = Reading(readings[7].released, q)
-    result = calibrate(readings, NOMINAL, noise_std=1e-6)
-    assert not result.success
-    assert result.message.startswith('readings [7')     # the worst suspect comes first
+    for noise_std in (1e-6, None):       # given, or estimated robustly from the residuals
+        result = calibrate(readings, NOMINAL, noise_std=noise_std)
+        assert not result.success
+        assert result.message.startswith('readings [7')     # the worst suspect comes first
 
 
 def test_non_convergence_is_reported():
