@@ -410,7 +410,8 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
         worst = ', '.join(f'{differences[i] * 1e6:+.1f} um' for i in suspects)
         message = (f'readings {suspects} cannot be reproduced by the model near the initial '
                    f'parameters (studentised residual > {OUTLIER_SIGMA:g} sigma: {worst}); '
-                   'remove or re-measure them')
+                   'remove or re-measure them'
+                   + (f', or free a held parameter ({", ".join(fixed)})' if fixed else ''))
     return CalibrationResult(
         parameters=params, std_dev=std_dev, covariance=covariance, correlation=correlation,
         condition_number=condition, weak_direction=weak,

@@ -256,7 +256,9 @@ def run_nodes(args, files, domain):
     try:
         nodes.start('calibrator', {
             'nominal_file': files['nominal'], 'dataset_file': files['dataset'],
-            'output_file': files['output'], 'noise_std': args.noise,
+            # Reading noise unknown (0): the std devs come from the fit's residuals, since the
+            # detector's peak fit averages encoder samples and beats the encoder noise.
+            'output_file': files['output'], 'noise_std': 0.0,
             'reference_file': files['references'] or ''})
         # The events executor needs ~4x less CPU per message: headroom for a loaded machine
         # and for streams above 1 kHz (time_scale > 1).
@@ -408,20 +410,21 @@ def _report(args, files, nominal, truth, estimate, std_dev, before, after, colle
     _say(f'  improvement: {before.rms_position / after.rms_position:.0f}x')
     # The offline solve of the saved dataset, as `prs3-calib solve` runs it.
     readings = [r.reading() for r in stored]
-    settings = solve_settings((), files['references'], args.noise)
+    settings = solve_settings((), files['references'], None)
     offline = solve(readings, nominal, settings)
     identical = np.array_equal(offline.parameters.as_vector(), estimate.as_vector())
     _say(f'offline `prs3-calib solve` of {files["dataset"].name}: '
          + ("identical to the node's result" if identical else
             "DIFFERS from the node's result"))
-    if args.noise:
-        _say(f'fit RMS residual {offline.rms_residual * 1e6:.3g} um for the assumed reading '
-             f'noise {args.noise * 1e6:.3g} um (--noise): the peak fit of the detector averages '
-             f'samples, so where the residual is smaller the std devs above are upper bounds')
+    dof = max(len(readings) - len(offline.free), 1)
+    reading_noise = offline.rms_residual * np.sqrt(len(readings) / dof)
+    _say(f'reading noise estimated from the fit: {reading_noise * 1e6:.3g} um (encoder noise '
+         f'{args.noise * 1e6:.3g} um: the peak fit of the detector averages samples); the std '
+         'devs above are scaled to it')
     released = [r.released for r in readings]
     plots = [
         plot_residuals(files['out'] / 'residuals.png', released, offline.residuals,
-                       args.noise or None),
+                       reading_noise or None),
         plot_convergence(files['out'] / 'convergence.png', collector.costs),
         plot_pose_errors(files['out'] / 'pose_error.png',
                          ['nominal', 'calibrated', 'calibrated,\nno vertical offset'],

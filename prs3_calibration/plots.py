@@ -34,7 +34,8 @@ def plot_residuals(path, released, residuals, noise_std=None):
     """
     Write a bar chart of predicted - measured singular reading per reading (um) to `path`.
 
-    `released` (N,) colours the bars by released joint; `noise_std` (m) draws +-1 sigma.
+    `released` (N,) colours the bars by released joint; `noise_std` (m), the reading noise,
+    draws +-1 sigma.
     """
     pyplot = _pyplot()
     released = np.asarray(released, dtype=int)

@@ -89,12 +89,23 @@ def test_solve_prints_the_result_and_writes_a_loadable_yaml(tmp_path, dataset, c
 
 
 def test_solve_with_fixed_parameters_holds_them(tmp_path, dataset, capsys):
+    # Held at the true robot's values (known from homing and the drawing), they stay exactly.
+    true = true_robot()
+    initial = tmp_path / 'initial.yaml'
+    KinematicParameters.from_yaml(NOMINAL_FILE).replace(d01=true.d0[0], alpha=true.alpha).to_yaml(
+        initial)
     out = tmp_path / 'calibrated.yaml'
-    assert main(['solve', str(dataset), '--fix', 'd01', 'alpha', '--out', str(out)]) == 0
-    nominal = KinematicParameters.from_yaml(NOMINAL_FILE)
+    assert main(['solve', str(dataset), '--nominal', str(initial), '--fix', 'd01', 'alpha',
+                 '--out', str(out)]) == 0
     saved = KinematicParameters.from_yaml(out)
-    assert saved.d0[0] == nominal.d0[0] and saved.alpha == nominal.alpha
+    assert saved.d0[0] == true.d0[0] and saved.alpha == true.alpha
     assert 'fixed: d01, alpha' in capsys.readouterr().out
+
+
+def test_solve_with_a_wrongly_held_parameter_fails_naming_the_misfit(dataset, capsys):
+    # alpha held 0.3 deg off: the readings that see alpha cannot be reproduced.
+    assert main(['solve', str(dataset), '--fix', 'd01', 'alpha']) == 1
+    assert 'cannot be reproduced' in capsys.readouterr().err
 
 
 def test_solve_failures_exit_1_with_a_message(tmp_path, capsys):

@@ -83,7 +83,7 @@ def test_noisy_encoders_within_4_sigma_and_100x_better_poses(ros_processes, tmp_
     offline = tmp_path / 'offline.yaml'
     assert cli_main(['solve', str(out / 'readings.jsonl'), '--nominal',
                      node_yaml['calibration']['initial_parameters'], '--references',
-                     str(out / 'references.yaml'), '--noise', '1e-6', '--out',
+                     str(out / 'references.yaml'), '--out',
                      str(offline)]) == 0
     offline_yaml = yaml.safe_load(offline.read_text())
     for key in ('alpha', 'beta', 'r_p', 'l', 'gamma', 'd0', 'std_dev'):
