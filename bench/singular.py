@@ -34,13 +34,13 @@ import argparse
 import statistics
 import time
 
+from bench.extended_precision import extended_precision_fold
 import numpy as np
 from prs3_calibration import (
     forward_kinematics, KinematicParameters, singular_reading, singular_reading_bisection,
     solve_folds)
 
 BAND = (0.22, 0.31)
-LOCKED = ((1, 2), (0, 2), (0, 1))
 PERTURBATION = 1e-4
 BISECTION_TOLERANCES = (1e-12, 1e-13, 1e-14, 1e-15, 1e-16)
 
@@ -71,49 +71,9 @@ def per_reading(function, items, repeats):
     return statistics.median(median_time(lambda: function(item), repeats) for item in items)
 
 
-# -- extended-precision reference -----------------------------------------------------------------
-def _fold_equations(k, released, q_locked, x):
-    """Return (f01, f12, f20, det df/dlam) at x = (lam_0..2, q_released), in np.longdouble."""
-    th = np.array([0.0, k[0], k[1]], dtype=np.longdouble)
-    r_p, length, gamma, d0 = k[2], k[3:6], k[6:9], k[9:12]
-    q = np.empty(3, dtype=np.longdouble)
-    q[list(LOCKED[released])] = q_locked
-    q[released] = x[3]
-    lam, d = x[:3], q + d0
-    a = np.stack([d * np.cos(th) * np.cos(gamma) - length * np.cos(lam) * np.cos(th),
-                  d * np.sin(th) * np.cos(gamma) - length * np.cos(lam) * np.sin(th),
-                  d * np.sin(gamma) + length * np.sin(lam)], axis=-1)
-    u = np.stack([length * np.sin(lam) * np.cos(th), length * np.sin(lam) * np.sin(th),
-                  length * np.cos(lam)], axis=-1)
-    platform = r_p * np.stack([np.cos(th), np.sin(th), np.zeros(3, dtype=np.longdouble)], -1)
-    f = np.empty(3, dtype=np.longdouble)
-    jac = np.zeros((3, 3), dtype=np.longdouble)
-    for row, (i, j) in enumerate(((0, 1), (1, 2), (2, 0))):
-        e, e_platform = a[i] - a[j], platform[i] - platform[j]
-        f[row] = e @ e - e_platform @ e_platform
-        jac[row, i], jac[row, j] = 2 * (e @ u[i]), -2 * (e @ u[j])
-    det = (jac[0, 0] * (jac[1, 1] * jac[2, 2] - jac[1, 2] * jac[2, 1])
-           - jac[0, 1] * (jac[1, 0] * jac[2, 2] - jac[1, 2] * jac[2, 0])
-           + jac[0, 2] * (jac[1, 0] * jac[2, 1] - jac[1, 1] * jac[2, 0]))
-    return np.append(f, det)
-
-
-def reference_reading(params, released, q_locked, lam, q_released, iterations=5):
+def reference_reading(params, released, q_locked, lam, q_released):
     """Return the singular reading (np.longdouble, m), a fold polished in extended precision."""
-    k = params.as_vector().astype(np.longdouble)
-    locked = np.asarray(q_locked, dtype=np.longdouble)
-    x = np.append(np.asarray(lam, dtype=np.longdouble), np.longdouble(q_released))
-    h = np.longdouble(1e-7)
-    for _ in range(iterations):
-        value = _fold_equations(k, released, locked, x)
-        jac = np.empty((4, 4))
-        for c in range(4):
-            e = np.zeros(4, dtype=np.longdouble)
-            e[c] = h
-            jac[:, c] = ((_fold_equations(k, released, locked, x + e)
-                          - _fold_equations(k, released, locked, x - e)) / (2 * h))
-        x = x - np.linalg.solve(jac, value.astype(float)).astype(np.longdouble)
-    return x[3]
+    return extended_precision_fold(params, released, q_locked, lam, q_released)[0][3]
 
 
 def max_error(values, reference):

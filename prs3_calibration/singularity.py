@@ -77,10 +77,17 @@ def full_readings(released, q_locked, q_released):
     return q
 
 
+def _cross(a, b):
+    """Return a x b over the last axis (np.cross's axis handling costs more than the maths)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def _adjugate(m):
     """Return adj(m) for a batch of 3x3 matrices (exact also where m is singular)."""
     c0, c1, c2 = m[..., :, 0], m[..., :, 1], m[..., :, 2]
-    return np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=-2)
+    return np.stack([_cross(c1, c2), _cross(c2, c0), _cross(c0, c1)], axis=-2)
 
 
 def _fold_system(terms, released):

@@ -24,6 +24,7 @@ singularity holds only for equal locks on a symmetric robot, so it is not a test
 
 import math
 
+from bench.extended_precision import extended_precision_fold
 import numpy as np
 from prs3_calibration import (
     forward_kinematics, KinematicParameters, NoAssemblyError, NoSingularityError,
@@ -77,56 +78,6 @@ def folds(request):
     params = robots()[request.param]
     released, q_locked = release_configurations(60, 21 if request.param == 'nominal' else 22)
     return request.param, params, solve_folds(params, released, q_locked)
-
-
-# -- an extended-precision solve of the fold equations, written from DESIGN.md 2-3 ----------------
-def _fold_equations(k, released, q_locked, x):
-    """Return (f01, f12, f20, det df/dlam) at x = (lam_0..2, q_released), all np.longdouble."""
-    th = np.array([0.0, k[0], k[1]], dtype=np.longdouble)
-    r_p, length, gamma, d0 = k[2], k[3:6], k[6:9], k[9:12]
-    q = np.empty(3, dtype=np.longdouble)
-    q[list(LOCKED[released])] = q_locked
-    q[released] = x[3]
-    lam, d = x[:3], q + d0
-    a = np.stack([d * np.cos(th) * np.cos(gamma) - length * np.cos(lam) * np.cos(th),
-                  d * np.sin(th) * np.cos(gamma) - length * np.cos(lam) * np.sin(th),
-                  d * np.sin(gamma) + length * np.sin(lam)], axis=-1)
-    u = np.stack([length * np.sin(lam) * np.cos(th), length * np.sin(lam) * np.sin(th),
-                  length * np.cos(lam)], axis=-1)
-    platform = r_p * np.stack([np.cos(th), np.sin(th), np.zeros(3, dtype=np.longdouble)], -1)
-    f = np.empty(3, dtype=np.longdouble)
-    jac = np.zeros((3, 3), dtype=np.longdouble)
-    for row, (i, j) in enumerate(((0, 1), (1, 2), (2, 0))):
-        e, e_platform = a[i] - a[j], platform[i] - platform[j]
-        f[row] = e @ e - e_platform @ e_platform
-        jac[row, i], jac[row, j] = 2 * (e @ u[i]), -2 * (e @ u[j])
-    det = (jac[0, 0] * (jac[1, 1] * jac[2, 2] - jac[1, 2] * jac[2, 1])
-           - jac[0, 1] * (jac[1, 0] * jac[2, 2] - jac[1, 2] * jac[2, 0])
-           + jac[0, 2] * (jac[1, 0] * jac[2, 1] - jac[1, 1] * jac[2, 0]))
-    return np.append(f, det)
-
-
-def extended_precision_fold(params, released, q_locked, lam, q_released, iterations=5):
-    """
-    Return (x, residual): the fold (lam rad, q_released m) polished in np.longdouble.
-
-    Newton with the equations in extended precision (eps ~1e-19) and a central-difference
-    Jacobian solved in double: each step gains ~8 digits, so 5 steps reach the 1e-19 floor.
-    """
-    k = params.as_vector().astype(np.longdouble)
-    locked = np.asarray(q_locked, dtype=np.longdouble)
-    x = np.append(np.asarray(lam, dtype=np.longdouble), np.longdouble(q_released))
-    h = np.longdouble(1e-7)
-    for _ in range(iterations):
-        value = _fold_equations(k, released, locked, x)
-        jac = np.empty((4, 4))
-        for c in range(4):
-            e = np.zeros(4, dtype=np.longdouble)
-            e[c] = h
-            jac[:, c] = ((_fold_equations(k, released, locked, x + e)
-                          - _fold_equations(k, released, locked, x - e)) / (2 * h))
-        x = x - np.linalg.solve(jac, value.astype(float)).astype(np.longdouble)
-    return x, _fold_equations(k, released, locked, x)
 
 
 # -- the fold solve -------------------------------------------------------------------------------
