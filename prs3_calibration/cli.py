@@ -33,26 +33,22 @@ class CommandError(Exception):
     """A command could not do its job; the message says why (exit status 1)."""
 
 
-def _length(text):
-    """Parse a length in metres (finite, >= 0) for argparse."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a length in metres, got {text!r}') from None
-    if not math.isfinite(value) or value < 0.0:
-        raise argparse.ArgumentTypeError(f'must be a finite length >= 0 m, got {text!r}')
-    return value
+def _non_negative(expected, accepted):
+    """Return an argparse type parsing a finite number >= 0; messages name what it is."""
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'expected {expected}, got {text!r}') from None
+        if not math.isfinite(value) or value < 0.0:
+            raise argparse.ArgumentTypeError(f'must be {accepted}, got {text!r}')
+        return value
+    return parse
 
 
-def _time_scale(text):
-    """Parse a time scale (simulated seconds per wall second, finite, >= 0) for argparse."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-    if not math.isfinite(value) or value < 0.0:
-        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text!r}')
-    return value
+#: A length in metres; a time scale (simulated seconds per wall second).
+_length = _non_negative('a length in metres', 'a finite length >= 0 m')
+_time_scale = _non_negative('a number', 'a finite number >= 0')
 
 
 def _positive_int(text):
