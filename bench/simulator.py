@@ -39,7 +39,8 @@ import time
 import numpy as np
 from prs3_calibration.model import KinematicParameters
 from prs3_calibration.plan import Plan
-from prs3_calibration.simulator import simulate_plan, simulate_release
+from prs3_calibration.plan_run import simulate_plan
+from prs3_calibration.simulator import simulate_release
 from prs3_calibration.singularity import singular_reading
 
 ROOT = Path(__file__).resolve().parents[1]

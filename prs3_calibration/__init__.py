@@ -27,11 +27,12 @@ from prs3_calibration.kinematics import (
     UnreachablePoseError)
 from prs3_calibration.model import KinematicParameters, PARAMETER_NAMES
 from prs3_calibration.plan import Plan
+from prs3_calibration.plan_run import simulate_plan
 from prs3_calibration.planning import (
     AccuracyPrediction, candidate_configurations, grid_plan, optimal_plan, paper_plan, PoseError,
     predict_accuracy, validate)
 from prs3_calibration.simulator import (
-    ReleaseOutcome, ReleaseResult, simulate_plan, simulate_release, SimulationError)
+    ReleaseOutcome, ReleaseResult, simulate_release, SimulationError)
 from prs3_calibration.singularity import (
     Folds, NoSingularityError, singular_reading, singular_reading_bisection,
     singular_reading_derivatives, solve_folds, trace_release)

@@ -49,8 +49,9 @@ curve; every reported sample is projected exactly onto ``f = 0`` at its ``sigma`
 ``{f = 0, c . y = sigma}``), so the closure residual stays at rounding level (no drift) and the
 released joint's maximum is the exact fold of the closure equations.
 
-Between releases, :func:`commanded_move` drives all joints to the next start (kinematic,
-minimum-jerk), and :func:`simulate_plan` strings moves and releases into one stream.
+Between releases, :func:`prs3_calibration.plan_run.commanded_move` drives all joints to the
+next start, and :func:`prs3_calibration.plan_run.simulate_plan` strings moves and releases into
+one stream.
 
 Outcomes (:class:`ReleaseOutcome`): ``passed_fold`` (the fold was passed; the release ends once
 the joint has retracted by ``retract_margin``), ``stalled`` (the motion stops or reverses before
@@ -66,7 +67,6 @@ import numpy as np
 from numpy.polynomial import chebyshev
 from prs3_calibration.kinematics import (
     forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
-from prs3_calibration.model import KinematicParameters
 from prs3_calibration.singularity import LOCKED_JOINTS
 from scipy.fft import dct
 from scipy.integrate import solve_ivp
@@ -184,7 +184,7 @@ def encoder_readings(q_true, resolution=0.0, noise_std=0.0, rng=None):
     Gaussian noise of `noise_std` (m) is added, then the value is quantised to multiples of
     `resolution` (m; 0 = none). `rng` is a numpy Generator (needed when noise_std > 0).
     """
-    resolution, noise_std = _check_encoder(resolution, noise_std)
+    resolution, noise_std = check_encoder(resolution, noise_std)
     q = np.array(q_true, dtype=float)
     if noise_std > 0.0:
         if rng is None:
@@ -195,7 +195,7 @@ def encoder_readings(q_true, resolution=0.0, noise_std=0.0, rng=None):
     return q
 
 
-def _check_encoder(resolution, noise_std):
+def check_encoder(resolution, noise_std):
     for name, value in (('encoder_resolution', resolution), ('encoder_noise_std', noise_std)):
         if isinstance(value, bool) or not (isinstance(value, (int, float, np.floating))
                                            and math.isfinite(value) and value >= 0.0):
@@ -203,7 +203,7 @@ def _check_encoder(resolution, noise_std):
     return float(resolution), float(noise_std)
 
 
-def _check_rate(rate_hz):
+def check_rate(rate_hz):
     if isinstance(rate_hz, bool) or not (isinstance(rate_hz, (int, float, np.floating))
                                          and math.isfinite(rate_hz) and rate_hz > 0.0):
         raise ValueError(f'rate_hz must be a finite number > 0 (Hz), got {rate_hz!r}')
@@ -615,8 +615,8 @@ def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resol
     input and SimulationError when the start does not assemble or the curve cannot be traced.
     """
     physics = ReleasePhysics.from_options(physics)
-    rate_hz = _check_rate(rate_hz)
-    encoder_resolution, encoder_noise_std = _check_encoder(encoder_resolution, encoder_noise_std)
+    rate_hz = check_rate(rate_hz)
+    encoder_resolution, encoder_noise_std = check_encoder(encoder_resolution, encoder_noise_std)
     released, q_locked, start = _check_release(released, q_locked, start, physics)
 
     curve = _ReleaseCurve(robot, released, q_locked)
@@ -733,141 +733,3 @@ def _outcome(motion, physics, driving_force):
         return ReleaseOutcome.STALLED, 'the motion stopped before the fold'
     return ReleaseOutcome.STALLED, (f'the fold was not reached within max_duration '
                                     f'{physics.max_duration:g} s')
-
-
-@dataclass(frozen=True)
-class MoveResult:
-    """A commanded move sampled at the encoder rate: `t` (N,) s, `q_true` (N, 3) m, `velocity`."""
-
-    t: np.ndarray
-    q_true: np.ndarray
-    velocity: np.ndarray
-
-
-def commanded_move(q_from, q_to, rate_hz=1000.0, speed=0.2, min_duration=0.1):
-    """
-    Return the samples of a commanded move of all joints from `q_from` to `q_to` (m).
-
-    Minimum-jerk profile q(u) = q_from + (q_to - q_from)(10 u^3 - 15 u^4 + 6 u^5), u = t / T,
-    with T long enough that no joint exceeds `speed` (m/s; peak 1.875 |dq| / T) and at least
-    `min_duration` (s). Samples at k / rate_hz from 0 up to the first one at or after T; the
-    move is kinematic (the drives hold the loop closed), not integrated under gravity.
-    """
-    rate_hz = _check_rate(rate_hz)
-    q_from, q_to = (np.asarray(v, dtype=float).reshape(3) for v in (q_from, q_to))
-    if not (np.all(np.isfinite(q_from)) and np.all(np.isfinite(q_to))):
-        raise ValueError('commanded_move: readings must be finite (m)')
-    for name, value in (('speed', speed), ('min_duration', min_duration)):
-        if not (math.isfinite(value) and value > 0.0):
-            raise ValueError(f'commanded_move: {name} must be a finite number > 0, got {value!r}')
-    delta = q_to - q_from
-    duration = max(float(min_duration), 1.875 * float(np.max(np.abs(delta))) / speed)
-    t = np.arange(int(math.ceil(duration * rate_hz - 1e-9)) + 1) / rate_hz
-    u = np.clip(t / duration, 0.0, 1.0)[:, None]
-    shape = u ** 3 * (10.0 - 15.0 * u + 6.0 * u ** 2)
-    rate = 30.0 * u ** 2 * (1.0 - u) ** 2 / duration
-    return MoveResult(t, q_from + shape * delta, rate * delta)
-
-
-@dataclass(frozen=True)
-class Segment:
-    """
-    A piece of a plan run: a commanded move, a hold or a release, at the encoder rate.
-
-    `kind` 'move', 'hold' or 'release'; `index` the release's position in the plan (a move
-    or a hold leads to release `index`); `q` (N, 3) reported readings (m), `velocity` (N, 3)
-    m/s, samples at k / rate_hz from the segment start; `release` the ReleaseResult (releases
-    only), `error` the reason a release could not be simulated (then `q` is empty and the
-    robot stays put).
-    """
-
-    kind: str
-    index: int
-    q: np.ndarray
-    velocity: np.ndarray
-    released: int
-    q_locked: np.ndarray
-    release: object = None
-    error: str = ''
-
-
-def _simulate_release_of_vector(vector, *arguments, **keywords):
-    """Run simulate_release for the robot of a parameter vector (for worker processes)."""
-    return simulate_release(KinematicParameters.from_vector(vector), *arguments, **keywords)
-
-
-def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
-                  encoder_noise_std=0.0, seed=None, move_speed=0.2, initial=None,
-                  executor=None, lookahead=2, wait_hold=None, **physics):
-    """
-    Yield the Segments of a plan run, in order.
-
-    `plan` a prs3_calibration.plan.Plan (or a sequence of (released, locked pair)); before
-    each release a commanded move (peak speed `move_speed`, m/s) goes from the current pose to
-    the release start (the mean of the locked readings); `initial` the readings (3,) the robot
-    starts at (default: the first release start). `seed` an int, None or a numpy SeedSequence:
-    each release and the moves draw their noise from children of it, so a run is reproducible
-    whichever way it is computed. `executor` a concurrent.futures Executor to simulate up to
-    `lookahead` releases ahead in other processes (default: each when reached, here);
-    `wait_hold` (s) if given: while the next release is not ready, yield 'hold' segments of
-    that length at the start pose instead of blocking (the robot waits for its controller);
-    0 yields empty 'hold' segments, for a caller that waits in its own way.
-    Other options as in :func:`simulate_release`.
-    """
-    releases = list(plan)
-    physics_options = ReleasePhysics.from_options(physics)
-    rate_hz = _check_rate(rate_hz)
-    _check_encoder(encoder_resolution, encoder_noise_std)
-    sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    move_seed, *release_seeds = sequence.spawn(len(releases) + 1)
-    move_rng = np.random.default_rng(move_seed)
-    options = {f.name: getattr(physics_options, f.name) for f in fields(ReleasePhysics)}
-
-    def job(index):
-        released, q_locked = releases[index]
-        arguments = (robot, released, q_locked)
-        keywords = dict(options, rate_hz=rate_hz, encoder_resolution=encoder_resolution,
-                        encoder_noise_std=encoder_noise_std, seed=release_seeds[index])
-        if executor is None:
-            return arguments, keywords
-        # KinematicParameters does not pickle: send its vector to the other process.
-        return executor.submit(_simulate_release_of_vector, robot.as_vector(), *arguments[1:],
-                               **keywords)
-
-    ahead = {}
-    pose = None if initial is None else np.asarray(initial, dtype=float).reshape(3)
-    for index, (released, q_locked) in enumerate(releases):
-        if executor is not None:
-            for later in range(index, min(index + 1 + lookahead, len(releases))):
-                if later not in ahead:
-                    ahead[later] = job(later)
-        q_locked = np.asarray(q_locked, dtype=float)
-        target = np.empty(3)
-        target[list(LOCKED_JOINTS[released])] = q_locked
-        target[released] = float(np.mean(q_locked))
-        pose = target if pose is None else pose
-        if np.max(np.abs(target - pose)) > 0.0:
-            move = commanded_move(pose, target, rate_hz, move_speed)
-            yield Segment('move', index, encoder_readings(
-                move.q_true, encoder_resolution, encoder_noise_std, move_rng), move.velocity,
-                released, q_locked)
-            pose = target
-        if executor is not None and wait_hold is not None:
-            count = int(round(wait_hold * rate_hz)) if wait_hold > 0.0 else 0
-            while not ahead[index].done():
-                q = encoder_readings(np.tile(pose, (count, 1)), encoder_resolution,
-                                     encoder_noise_std, move_rng)
-                yield Segment('hold', index, q, np.zeros_like(q), released, q_locked)
-        try:
-            if executor is None:
-                arguments, keywords = job(index)
-                result = simulate_release(*arguments, **keywords)
-            else:
-                result = ahead.pop(index).result()
-        except (KinematicsError, ValueError) as error:
-            yield Segment('release', index, np.zeros((0, 3)), np.zeros((0, 3)), released,
-                          q_locked, error=str(error))
-            continue
-        pose = result.q_true[-1].copy()
-        yield Segment('release', index, result.q, result.velocity, released, q_locked,
-                      release=result)

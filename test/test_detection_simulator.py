@@ -24,7 +24,8 @@ import functools
 import numpy as np
 from prs3_calibration.detection import SingularityDetector
 from prs3_calibration.model import KinematicParameters
-from prs3_calibration.simulator import ReleaseOutcome, simulate_plan, simulate_release
+from prs3_calibration.plan_run import simulate_plan
+from prs3_calibration.simulator import ReleaseOutcome, simulate_release
 import pytest
 
 RATE_HZ = 1000.0

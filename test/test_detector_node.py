@@ -28,7 +28,8 @@ import time
 import numpy as np
 from prs3_calibration.detection import SingularityDetector
 from prs3_calibration.model import KinematicParameters
-from prs3_calibration.simulator import ReleaseOutcome, simulate_plan
+from prs3_calibration.plan_run import simulate_plan
+from prs3_calibration.simulator import ReleaseOutcome
 import pytest
 from ros_harness import spin_until
 

@@ -27,9 +27,9 @@ from prs3_calibration.kinematics import (
     closure, forward_kinematics, loop_terms, NoAssemblyError)
 from prs3_calibration.model import KinematicParameters
 from prs3_calibration.plan import Plan
+from prs3_calibration.plan_run import commanded_move, simulate_plan
 from prs3_calibration.simulator import (
-    commanded_move, encoder_readings, INTEGRATION_RTOL, ReleaseOutcome, simulate_plan,
-    simulate_release, SimulationError)
+    encoder_readings, INTEGRATION_RTOL, ReleaseOutcome, simulate_release, SimulationError)
 from prs3_calibration.singularity import LOCKED_JOINTS, singular_reading
 import pytest
 

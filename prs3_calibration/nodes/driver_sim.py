@@ -52,8 +52,8 @@ import time
 import numpy as np
 from prs3_calibration.model import KinematicParameters
 from prs3_calibration.plan import Plan
-from prs3_calibration.simulator import (
-    encoder_readings, ReleasePhysics, simulate_plan, simulate_release)
+from prs3_calibration.plan_run import simulate_plan
+from prs3_calibration.simulator import encoder_readings, ReleasePhysics, simulate_release
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
