@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 from prs3_calibration import (
-    calibrate, candidate_configurations, grid_plan, KinematicParameters, optimal_plan,
-    paper_plan, PARAMETER_NAMES, predict_accuracy, solve_folds, validate)
+    calibrate, candidate_configurations, grid_plan, HeightReference, KinematicParameters,
+    optimal_plan, paper_plan, PARAMETER_NAMES, predict_accuracy, solve_folds, validate)
 from prs3_calibration.planning import VARIATION, workspace
 import pytest
 from robots import perturbed, readings_of
@@ -136,3 +136,18 @@ def test_validate_separates_the_vertical_offset(study):
     assert report.rms_position_relative < report.rms_position / 5
     assert math.isclose(abs(report.vertical_offset), report.rms_position, rel_tol=0.2)
     assert report.poses > 200
+
+
+def test_plans_use_priors_and_height_references():
+    candidates = candidate_configurations(NOMINAL, step=0.015)
+    space = workspace(NOMINAL, count=100)
+    reference = HeightReference([0.26, 0.26, 0.26], 0.39, 1e-6)
+    unreferenced = optimal_plan(NOMINAL, 24, NOISE, fixed=(), candidates=candidates,
+                                space=space)
+    none = predict_accuracy(unreferenced, NOMINAL, NOISE, space=space).position_rms
+    for extra in ({'priors': {'d01': (0.1, 1e-6)}}, {'references': [reference]}):
+        plan = optimal_plan(NOMINAL, 24, NOISE, fixed=(), candidates=candidates, space=space,
+                            **extra)
+        with_reference = predict_accuracy(plan, NOMINAL, NOISE, space=space, **extra)
+        assert len(plan) == 24
+        assert with_reference.position_rms < none / 10, (extra, with_reference, none)
