@@ -37,6 +37,8 @@ import yaml
 UNKNOWN_NOISE_SCALE = 1e-6
 #: Condition number (column-scaled weighted Jacobian) above which a result carries a warning.
 CONDITION_WARNING = 1e4
+#: Condition number beyond which the problem counts as rank-deficient (no covariance).
+RANK_DEFICIENT_CONDITION = 1e10
 #: Smallest reading noise (m) assumed when it is estimated from the fit (no encoder resolves
 #: finer), so that noise-free data do not make every rounding error an outlier.
 UNRESOLVED_NOISE = 1e-9
@@ -378,7 +380,8 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     weak[problem.free] = vt[-1] / column_norm
     weak /= np.linalg.norm(weak)
     covariance = np.zeros((12, 12))
-    if math.isfinite(condition):
+    rank_deficient = not condition < RANK_DEFICIENT_CONDITION
+    if not rank_deficient:
         inverse = np.linalg.inv(jac.T @ jac)
         if not problem.noise_known:
             dof = n_rows - n_free
@@ -404,8 +407,15 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     message = solution.message if isinstance(solution.message, str) else str(solution.message)
     if not success:
         message = f'Levenberg-Marquardt did not converge: {message}'
-    suspects = _suspect_readings(residual, jac, len(readings), problem.noise_known)
-    if suspects:
+    # A rank-deficient fit has no meaningful leverages, so outliers are not looked for there.
+    suspects = [] if rank_deficient else _suspect_readings(residual, jac, len(readings),
+                                                           problem.noise_known)
+    if rank_deficient:
+        success = False
+        message = (f'rank-deficient problem (condition number {condition:.3g}): the readings '
+                   f'do not determine {describe_direction(weak)}; add releases of other joints '
+                   'and locked levels, or hold parameters fixed')
+    elif suspects:
         success = False
         worst = ', '.join(f'{differences[i] * 1e6:+.1f} um' for i in suspects)
         message = (f'readings {suspects} cannot be reproduced by the model near the initial '

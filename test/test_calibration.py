@@ -172,6 +172,17 @@ def test_ill_conditioning_is_warned_with_the_weak_combination():
     assert np.isclose(np.linalg.norm(result.weak_direction), 1.0)
 
 
+def test_rank_deficient_problem_fails_naming_the_undetermined_combination():
+    repeated = Plan(np.zeros(12, dtype=int), np.tile([[0.25, 0.26]], (12, 1)))
+    readings = readings_of(perturbed(NOMINAL), repeated, 1e-6, np.random.default_rng(0))
+    result = calibrate(readings, NOMINAL, noise_std=1e-6)
+    assert not result.success
+    assert result.message.startswith('rank-deficient problem')
+    top = np.argsort(-np.abs(result.weak_direction))[:4]
+    assert all(PARAMETER_NAMES[i] in result.message for i in top)
+    assert np.all(np.isinf(result.std_dev))
+
+
 def test_bad_arguments_name_the_problem():
     readings = readings_of(NOMINAL, paper_plan(NOMINAL))
     with pytest.raises(ValueError, match="unknown parameter 'gama1'"):
