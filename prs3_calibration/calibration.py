@@ -204,7 +204,7 @@ class _Problem:
         self.measured = np.array([r.value for r in readings])
         self.initial = initial.as_vector()
         self.free = np.array([parameter_index(n) for n in free], dtype=int)
-        self.priors = [(parameter_index(n), float(v), float(s)) for n, (v, s) in priors.items()]
+        self.priors = priors
         self.references = list(references)
         self.sigma = UNKNOWN_NOISE_SCALE if noise_std is None else float(noise_std)
         self.noise_known = noise_std is not None
@@ -228,21 +228,9 @@ class _Problem:
         params = KinematicParameters.from_vector(k)
         folds = solve_folds(params, self.released, self.q_locked, warm=self.folds)
         self.folds = folds
-        # Effective variance (errors in variables): the locked readings' noise propagates
-        # through dq*/dq_locked. The weights' shape holds whether or not sigma is known.
-        scale = self.sigma * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
-        rows = [(folds.q_star - self.measured) / scale]
-        jacs = [folds.dq_dk / scale[:, None]]
-        for index, value, std in self.priors:
-            rows.append(np.array([(k[index] - value) / std]))
-            unit = np.zeros((1, 12))
-            unit[0, index] = 1.0 / std
-            jacs.append(unit)
-        for reference in self.references:
-            z, dz = height_and_gradient(k, reference.q)
-            rows.append(np.array([(z - reference.z) / reference.std]))
-            jacs.append(dz[None, :] / reference.std)
-        result = np.concatenate(rows), np.vstack(jacs)[:, self.free]
+        residual, jac = observation_system(k, folds, self.measured, self.sigma, self.priors,
+                                           self.references)
+        result = residual, jac[:, self.free]
         self.cache = {key: result}
         return result
 
@@ -267,6 +255,31 @@ class _Problem:
     @property
     def rows(self):
         return self.measured.size + len(self.priors) + len(self.references)
+
+
+def observation_system(k, folds, measured, sigma, priors, references):
+    """
+    Return the weighted residuals (rows,) and Jacobian (rows, 12) of a calibration at k.
+
+    Rows: the singular readings of `folds` against `measured` (m), weighted by the effective
+    std sigma sqrt(1 + |dq*/dq_locked|^2) (errors in variables: the locked readings' noise
+    propagates through the fold); then each prior {name: (value, std)}; then each
+    HeightReference. Shared by calibrate() and planning.predict_accuracy().
+    """
+    scale = sigma * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
+    rows = [(folds.q_star - measured) / scale]
+    jacs = [folds.dq_dk / scale[:, None]]
+    for name, (value, std) in priors.items():
+        index = parameter_index(name)
+        rows.append(np.array([(k[index] - value) / std]))
+        unit = np.zeros((1, 12))
+        unit[0, index] = 1.0 / std
+        jacs.append(unit)
+    for reference in references:
+        z, dz = height_and_gradient(k, reference.q)
+        rows.append(np.array([(z - reference.z) / reference.std]))
+        jacs.append(dz[None, :] / reference.std)
+    return np.concatenate(rows), np.vstack(jacs)
 
 
 def height_and_gradient(k, q, step=1e-7):

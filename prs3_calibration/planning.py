@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from prs3_calibration.calibration import height_and_gradient
+from prs3_calibration.calibration import observation_system
 from prs3_calibration.kinematics import assemble, forward_kinematics
 from prs3_calibration.kinematics import inverse_kinematics_masked
 from prs3_calibration.model import ANGLE_PARAMETERS, KinematicParameters, parameter_index
@@ -197,16 +197,8 @@ def _rotation_vector(rotation):
 def _observation_rows(params, plan, noise_std, priors, references):
     """Return the weighted Jacobian rows (rows, 12) of a plan's readings, priors, references."""
     folds = solve_folds(params, plan.released, plan.q_locked)
-    scale = noise_std * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
-    rows = [folds.dq_dk / scale[:, None]]
-    for name, (_, std) in (priors or {}).items():
-        unit = np.zeros((1, 12))
-        unit[0, parameter_index(name)] = 1.0 / std
-        rows.append(unit)
-    k = params.as_vector()
-    for reference in references:
-        rows.append(height_and_gradient(k, reference.q)[1][None, :] / reference.std)
-    return np.vstack(rows)
+    return observation_system(params.as_vector(), folds, folds.q_star, noise_std,
+                              priors or {}, references)[1]
 
 
 @dataclass(frozen=True)

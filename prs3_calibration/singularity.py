@@ -393,8 +393,7 @@ def singular_reading(params, released, q_locked, start=None):
     order; `start` the released joint's reading at release (default: their mean). The value is
     the first fold met along the working branch from the start. Raises NoSingularityError.
     """
-    return float(solve_folds(params, released, np.asarray(q_locked, dtype=float).reshape(1, -1)
-                             if np.ndim(q_locked) == 1 else q_locked, start=start).q_star[0])
+    return float(solve_folds(params, released, q_locked, start=start).q_star[0])
 
 
 def singular_reading_derivatives(params, released, q_locked, start=None):

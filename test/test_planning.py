@@ -25,6 +25,7 @@ import numpy as np
 from prs3_calibration import (
     calibrate, candidate_configurations, grid_plan, HeightReference, KinematicParameters,
     optimal_plan, paper_plan, PARAMETER_NAMES, predict_accuracy, solve_folds, validate)
+from prs3_calibration.model import ANGLE_PARAMETERS
 from prs3_calibration.planning import VARIATION, workspace
 import pytest
 from robots import perturbed, readings_of
@@ -101,8 +102,8 @@ def test_candidates_stay_feasible_for_unseen_variations(study):
     assert len(candidates) > 100
     assert np.any(candidates.q_locked[:, 0] != candidates.q_locked[:, 1])
     rng = np.random.default_rng(99)
-    angles = {'alpha', 'beta', 'gamma1', 'gamma2', 'gamma3'}
-    scale = np.array([VARIATION[1] if n in angles else VARIATION[0] for n in PARAMETER_NAMES])
+    scale = np.array([VARIATION[1] if n in ANGLE_PARAMETERS else VARIATION[0]
+                      for n in PARAMETER_NAMES])
     nominal_folds = solve_folds(NOMINAL, candidates.released, candidates.q_locked)
     for _ in range(3):
         robot = KinematicParameters.from_vector(
