@@ -13,6 +13,8 @@
     # detector to subscribe); otherwise call the run_plan service (std_srvs/Trigger).
     auto_start: false
     start_delay: 1.0
+    # ... and, with auto_start, not before this many joint_states subscriptions are matched.
+    min_subscribers: 0
     # Encoders: sample and publish rate (Hz), quantisation step (0 = none) and Gaussian noise
     # standard deviation, applied to every joint, locked or not.
     rate_hz: 1000.0

@@ -193,7 +193,8 @@ def test_driver_sim_to_detector_across_processes(ros_node, ros_processes):
         ros_processes.report()
     ros_processes.start(
         'driver_sim', '--ros-args', '-p', f'plan_file:={DRIVER_PLAN}', '-p', 'auto_start:=true',
-        '-p', 'start_delay:=0.5', '-p', 'encoder_noise_std:=1e-7', '-p', 'seed:=3',
+        '-p', 'start_delay:=0.5', '-p', 'min_subscribers:=1', '-p', 'encoder_noise_std:=1e-7',
+        '-p', 'seed:=3',
         '-p', 'damping:=30.0')
 
     def plan_done():

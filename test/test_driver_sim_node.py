@@ -176,6 +176,7 @@ INVALID_PARAMETERS = [
     ('robot_file:=/no/such/robot.yaml', 'robot_file'),
     ('damping:=heavy', 'damping'),
     ('workers:=9', 'workers'),
+    ('min_subscribers:=-1', 'min_subscribers'),
 ]
 
 

@@ -29,7 +29,8 @@ that rate would lose samples from its queue); while idle it runs in real time. R
 simulated ``workers`` processes ahead, so publishing never waits for the physics.
 
 A plan (``plan_file``) runs at start-up when ``auto_start`` is true (after ``start_delay``
-wall seconds) or on the ``run_plan`` service (std_srvs/Trigger). Each release and its outcome
+wall seconds, and once ``min_subscribers`` subscriptions to ``joint_states`` are matched) or on
+the ``run_plan`` service (std_srvs/Trigger). Each release and its outcome
 are logged and announced as JSON on ``driver_sim/events`` (std_msgs/String), when the stream
 reaches them (transient local, so late subscribers get the last 1000: subscribe with
 :data:`EVENTS_QOS`): ``release_started``, ``release_finished`` (outcome ``passed_fold``,
@@ -128,6 +129,7 @@ class Settings:
     max_publish_rate: float
     auto_start: bool
     start_delay: float
+    min_subscribers: int
     joint_names: list
     seed: object
     workers: int
@@ -159,6 +161,8 @@ PARAMETERS = {
     'auto_start': (False, 'Run the plan once at start-up.'),
     'start_delay': (1.0, 'Wall seconds before an auto_start plan begins (>= 0; time for '
                          'subscribers to connect).'),
+    'min_subscribers': (0, 'Matched joint_states subscriptions an auto_start plan waits for '
+                           '(integer >= 0), so that the detector hears the first release.'),
     'joint_names': (DEFAULT_JOINT_NAMES, 'JointState names of joints 0, 1, 2.'),
     'seed': (-1, 'Seed of the encoder noise (integer >= 0; -1 = a fresh seed each start).'),
     'workers': (1, 'Processes that simulate the next releases while this one publishes '
@@ -191,6 +195,11 @@ def read_settings(node):
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < -1:
         raise ParameterError(f'seed must be an integer >= 0, or -1 for a fresh seed, got '
                              f'{seed!r}')
+    min_subscribers = values['min_subscribers']
+    if (isinstance(min_subscribers, bool) or not isinstance(min_subscribers, int)
+            or min_subscribers < 0):
+        raise ParameterError(f'min_subscribers must be an integer >= 0, got '
+                             f'{min_subscribers!r}')
     workers = values['workers']
     if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= 4:
         raise ParameterError(f'workers must be an integer from 0 to 4, got {workers!r}')
@@ -231,7 +240,8 @@ def read_settings(node):
                                  'messages/s'),
         auto_start=values['auto_start'],
         start_delay=_number('start_delay', values['start_delay'], 0.0, unit='s'),
-        joint_names=list(names), seed=None if seed == -1 else seed, workers=workers)
+        min_subscribers=min_subscribers, joint_names=list(names),
+        seed=None if seed == -1 else seed, workers=workers)
 
 
 def _resolve_file(name, value, default_name):
@@ -490,7 +500,9 @@ class DriverSimNode(Node):
 
     def step(self, executor):
         """Publish what is due, serve callbacks, and sleep until the next sample is due."""
-        if self.auto_start_at is not None and time.monotonic() >= self.auto_start_at:
+        if (self.auto_start_at is not None and time.monotonic() >= self.auto_start_at
+                and self.joint_publisher.get_subscription_count()
+                >= self.settings.min_subscribers):
             self.auto_start_at = None
             if self.plan_run is None:
                 self._start_plan()
