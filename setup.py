@@ -41,10 +41,10 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            'driver_sim = prs3_calibration.nodes.driver_sim:main',
-            'detector = prs3_calibration.nodes.detector:main',
-            'calibrator = prs3_calibration.nodes.calibrator:main',
-            'prs3-calib = prs3_calibration.cli:main',
+            'driver_sim = prs3_calibration.ros.driver_sim:main',
+            'detector = prs3_calibration.ros.detector:main',
+            'calibrator = prs3_calibration.ros.calibrator:main',
+            'prs3-calib = prs3_calibration.apps.cli:main',
         ],
     },
 )

@@ -33,7 +33,7 @@ import numpy as np
 from prs3_calibration import (
     calibrate, candidate_configurations, grid_plan, KinematicParameters, optimal_plan,
     paper_plan, predict_accuracy, Reading, singular_reading_bisection, solve_folds, validate)
-from prs3_calibration.planning import workspace
+from prs3_calibration.core.planning import workspace
 from scipy.optimize import least_squares
 
 DEG = np.pi / 180.0

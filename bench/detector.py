@@ -37,7 +37,7 @@ import tempfile
 import time
 
 import numpy as np
-from prs3_calibration.detection import SingularityDetector
+from prs3_calibration.detection.detector import SingularityDetector
 
 STREAM_RATE_HZ = 1000.0
 JOINT_NAMES = ['joint_0', 'joint_1', 'joint_2']

@@ -37,11 +37,11 @@ import tempfile
 import time
 
 import numpy as np
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan import Plan
-from prs3_calibration.plan_run import simulate_plan
-from prs3_calibration.simulator import simulate_release
-from prs3_calibration.singularity import singular_reading
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.singularity import singular_reading
+from prs3_calibration.simulation.plan_run import simulate_plan
+from prs3_calibration.simulation.simulator import simulate_release
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT_FILE = ROOT / 'config' / 'simulated_robot.yaml'
@@ -102,7 +102,7 @@ def run_node(processes, node, namespace, simulated, workers, subscribe, max_rate
     """Run the plan in a driver_sim process; return (ratio, received, expected, wall)."""
     import json
 
-    from prs3_calibration.nodes.driver_sim import EVENTS_QOS
+    from prs3_calibration.ros.driver_sim import EVENTS_QOS
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from ros_harness import spin_until
     from sensor_msgs.msg import JointState

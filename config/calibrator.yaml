@@ -1,4 +1,4 @@
-# Parameters of the calibrator node (prs3_calibration/nodes/calibrator.py), with their defaults.
+# Parameters of the calibrator node (prs3_calibration/ros/calibrator.py), with their defaults.
 # Use: calibrator --ros-args --params-file config/calibrator.yaml
 # Lengths in metres. All are read once at start-up (read-only); a bad value stops the node at
 # start-up with a message naming the parameter.
@@ -23,7 +23,7 @@
     # Parameters held at their current values when a calibrate request names none, from
     # alpha beta r_p l1 l2 l3 gamma1 gamma2 gamma3 d01 d02 d03 (default: none), e.g.
     # fixed_parameters: [d01]
-    # Absolute references (YAML for prs3_calibration.calibration.load_references: `priors:`
+    # Absolute references (YAML for prs3_calibration.core.calibration.load_references: `priors:`
     # e.g. a homing d01, `heights:` platform heights at encoder triples); '' for none.
     reference_file: ''
     # Plausible range [low, high] of every encoder reading; readings outside are rejected.

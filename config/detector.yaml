@@ -1,4 +1,4 @@
-# Parameters of the detector node (prs3_calibration/nodes/detector.py), with their defaults.
+# Parameters of the detector node (prs3_calibration/ros/detector.py), with their defaults.
 # Use: detector --ros-args --params-file config/detector.yaml
 # Lengths in metres, times in seconds. All are read once at start-up (read-only).
 /**/detector:

@@ -1,4 +1,4 @@
-# Parameters of the driver_sim node (prs3_calibration/nodes/driver_sim.py), with their defaults.
+# Parameters of the driver_sim node (prs3_calibration/ros/driver_sim.py), with their defaults.
 # Use: driver_sim --ros-args --params-file config/driver_sim.yaml
 # Lengths in metres, times in seconds, masses in kg. All are read once at start-up (read-only);
 # an invalid value stops the node with exit status 2 and a message naming the parameter.

@@ -15,27 +15,27 @@
 """
 Self-calibration of 3-PRS parallel manipulators through direct kinematic singularities.
 
-The core (everything but :mod:`prs3_calibration.nodes`) is pure numpy/scipy and never imports
+The core (everything but :mod:`prs3_calibration.ros`) is pure numpy/scipy and never imports
 rclpy.
 """
 
-from prs3_calibration.calibration import (
+from prs3_calibration.core.calibration import (
     calibrate, CalibrationError, CalibrationResult, HeightReference, load_references, Reading)
-from prs3_calibration.detection import DetectedReading, SingularityDetector
-from prs3_calibration.kinematics import (
+from prs3_calibration.core.kinematics import (
     Assembly, forward_kinematics, inverse_kinematics, KinematicsError, NoAssemblyError,
     UnreachablePoseError)
-from prs3_calibration.model import KinematicParameters, PARAMETER_NAMES
-from prs3_calibration.plan import Plan
-from prs3_calibration.plan_run import simulate_plan
-from prs3_calibration.planning import (
+from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.planning import (
     AccuracyPrediction, candidate_configurations, grid_plan, optimal_plan, paper_plan, PoseError,
     predict_accuracy, validate)
-from prs3_calibration.simulator import (
-    ReleaseOutcome, ReleaseResult, simulate_release, SimulationError)
-from prs3_calibration.singularity import (
+from prs3_calibration.core.singularity import (
     Folds, NoSingularityError, singular_reading, singular_reading_bisection,
     singular_reading_derivatives, solve_folds, trace_release)
+from prs3_calibration.detection.detector import DetectedReading, SingularityDetector
+from prs3_calibration.simulation.plan_run import simulate_plan
+from prs3_calibration.simulation.simulator import (
+    ReleaseOutcome, ReleaseResult, simulate_release, SimulationError)
 
 __version__ = '0.1.0'
 

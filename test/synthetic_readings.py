@@ -18,10 +18,10 @@ import functools
 from pathlib import Path
 
 import numpy as np
-from prs3_calibration.dataset import checked_reading
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan import Plan
-from prs3_calibration.singularity import full_readings, solve_folds
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.singularity import full_readings, solve_folds
+from prs3_calibration.service.dataset import checked_reading
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 NOMINAL_FILE = CONFIG / 'nominal_robot.yaml'

@@ -25,9 +25,9 @@ import os
 import signal
 
 import numpy as np
-from prs3_calibration.cli import main as cli_main
-from prs3_calibration.dataset import load_readings
-from prs3_calibration.model import KinematicParameters
+from prs3_calibration.apps.cli import main as cli_main
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.service.dataset import load_readings
 import pytest
 from ros_harness import call_service, spin_until, wait_for_service
 from synthetic_readings import NOMINAL_FILE, reference_yaml, stored_readings

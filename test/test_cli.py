@@ -20,11 +20,11 @@ against a calibrator node fed model readings by this test.
 """
 
 import numpy as np
-from prs3_calibration.calibration import calibrate
-from prs3_calibration.cli import main
-from prs3_calibration.dataset import ReadingDataset
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan import Plan
+from prs3_calibration.apps.cli import main
+from prs3_calibration.core.calibration import calibrate
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.service.dataset import ReadingDataset
 import pytest
 from ros_harness import spin_until, wait_for_service
 from synthetic_readings import NOMINAL_FILE, reference_yaml, stored_readings, true_robot

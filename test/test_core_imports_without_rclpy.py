@@ -15,7 +15,7 @@
 """
 Check that the core of prs3_calibration imports with ROS 2 made unimportable.
 
-The core is every module of the package except the ``nodes`` subpackage; it is discovered
+The core is every module of the package except the ``ros`` subpackage; it is discovered
 from the package folder, so a new module is covered without editing this test.
 """
 
@@ -54,7 +54,7 @@ for name in json.loads(sys.argv[1]):
     except Exception:
         results[name] = traceback.format_exc()
 loaded = sorted(m for m in sys.modules if m.split('.')[0] in BLOCKED or m.startswith(
-    'prs3_calibration.nodes'))
+    'prs3_calibration.ros'))
 print(json.dumps({'block_works': block_works, 'results': results, 'loaded': loaded}))
 """
 
@@ -65,7 +65,7 @@ def core_module_names():
     names = ['prs3_calibration']
     for path in sorted(package_dir.rglob('*.py')):
         relative = path.relative_to(package_dir).with_suffix('')
-        if relative.parts[0] == 'nodes' or relative.name == '__init__':
+        if relative.parts[0] == 'ros' or relative.name == '__init__':
             continue
         names.append('.'.join(('prs3_calibration',) + relative.parts))
     return names
@@ -73,8 +73,8 @@ def core_module_names():
 
 def test_core_module_discovery_finds_the_cli():
     names = core_module_names()
-    assert 'prs3_calibration.cli' in names
-    assert not any(name.startswith('prs3_calibration.nodes') for name in names)
+    assert 'prs3_calibration.apps.cli' in names
+    assert not any(name.startswith('prs3_calibration.ros') for name in names)
 
 
 def test_core_imports_without_rclpy():

@@ -24,13 +24,13 @@ import json
 import math
 
 import numpy as np
-from prs3_calibration import dataset as dataset_module
-from prs3_calibration.calibration import CalibrationError
-from prs3_calibration.dataset import (
+from prs3_calibration.core.calibration import CalibrationError
+from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
+from prs3_calibration.service import dataset as dataset_module
+from prs3_calibration.service.dataset import (
     checked_reading, DatasetError, load_readings, ReadingDataset, StoredReading)
-from prs3_calibration.model import KinematicParameters, PARAMETER_NAMES
-from prs3_calibration.solve import parameter_layout, solve, solve_settings
-from prs3_calibration.solve import write_calibrated_yaml
+from prs3_calibration.service.solve import parameter_layout, solve, solve_settings
+from prs3_calibration.service.solve import write_calibrated_yaml
 import pytest
 from synthetic_readings import NOMINAL_FILE, reference_yaml, stored_readings, true_robot
 import yaml

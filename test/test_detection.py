@@ -17,7 +17,7 @@
 import math
 
 import numpy as np
-from prs3_calibration.detection import DetectedReading, fit_peak, SingularityDetector
+from prs3_calibration.detection.detector import DetectedReading, fit_peak, SingularityDetector
 import pytest
 
 RATE_HZ = 1000.0

@@ -22,10 +22,10 @@ encoder noise (``ReleaseResult.with_encoder``), which keeps these tests to a few
 import functools
 
 import numpy as np
-from prs3_calibration.detection import SingularityDetector
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan_run import simulate_plan
-from prs3_calibration.simulator import ReleaseOutcome, simulate_release
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.detection.detector import SingularityDetector
+from prs3_calibration.simulation.plan_run import simulate_plan
+from prs3_calibration.simulation.simulator import ReleaseOutcome, simulate_release
 import pytest
 
 RATE_HZ = 1000.0

@@ -26,10 +26,10 @@ from pathlib import Path
 import time
 
 import numpy as np
-from prs3_calibration.detection import SingularityDetector
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan_run import simulate_plan
-from prs3_calibration.simulator import ReleaseOutcome
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.detection.detector import SingularityDetector
+from prs3_calibration.simulation.plan_run import simulate_plan
+from prs3_calibration.simulation.simulator import ReleaseOutcome
 import pytest
 from ros_harness import spin_until
 

@@ -25,9 +25,9 @@ from pathlib import Path
 import time
 
 import numpy as np
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan import Plan
-from prs3_calibration.singularity import LOCKED_JOINTS, singular_reading
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.singularity import LOCKED_JOINTS, singular_reading
 from ros_harness import call_service, spin_until, wait_for_service
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +47,7 @@ class Recorder:
     """Collect joint_states samples and driver_sim events of a namespaced node."""
 
     def __init__(self, node, namespace):
-        from prs3_calibration.nodes.driver_sim import EVENTS_QOS
+        from prs3_calibration.ros.driver_sim import EVENTS_QOS
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String

@@ -25,8 +25,8 @@ stage that limits the result.
 import json
 
 import numpy as np
-from prs3_calibration.cli import main as cli_main
-from prs3_calibration.model import PARAMETER_NAMES
+from prs3_calibration.apps.cli import main as cli_main
+from prs3_calibration.core.model import PARAMETER_NAMES
 import yaml
 
 DEMO_TIMEOUT_SEC = 240.0

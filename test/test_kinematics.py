@@ -27,7 +27,7 @@ import numpy as np
 from prs3_calibration import (
     forward_kinematics, inverse_kinematics, KinematicParameters, NoAssemblyError,
     UnreachablePoseError)
-from prs3_calibration import kinematics
+from prs3_calibration.core import kinematics
 import pytest
 from test_model import asymmetric
 

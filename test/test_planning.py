@@ -25,8 +25,8 @@ import numpy as np
 from prs3_calibration import (
     calibrate, candidate_configurations, grid_plan, HeightReference, KinematicParameters,
     optimal_plan, paper_plan, PARAMETER_NAMES, predict_accuracy, solve_folds, validate)
-from prs3_calibration.model import ANGLE_PARAMETERS
-from prs3_calibration.planning import VARIATION, workspace
+from prs3_calibration.core.model import ANGLE_PARAMETERS
+from prs3_calibration.core.planning import VARIATION, workspace
 import pytest
 from robots import perturbed, readings_of
 

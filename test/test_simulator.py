@@ -23,14 +23,14 @@ balance, and stalls and limits must be told apart from passed folds.
 import math
 
 import numpy as np
-from prs3_calibration.kinematics import (
+from prs3_calibration.core.kinematics import (
     closure, forward_kinematics, loop_terms, NoAssemblyError)
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan import Plan
-from prs3_calibration.plan_run import commanded_move, simulate_plan
-from prs3_calibration.simulator import (
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.singularity import LOCKED_JOINTS, singular_reading
+from prs3_calibration.simulation.plan_run import commanded_move, simulate_plan
+from prs3_calibration.simulation.simulator import (
     encoder_readings, INTEGRATION_RTOL, ReleaseOutcome, simulate_release, SimulationError)
-from prs3_calibration.singularity import LOCKED_JOINTS, singular_reading
 import pytest
 
 NOMINAL = KinematicParameters.nominal()

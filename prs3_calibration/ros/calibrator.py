@@ -17,8 +17,8 @@ Calibrator node: collects singular readings, identifies the parameters on reques
 
 Subscribes to ``singular_readings``; every valid reading is appended (fsync'd) to the JSON
 Lines dataset ``dataset_file`` and the dataset is reloaded on start, so a restart loses and
-duplicates nothing (:mod:`prs3_calibration.dataset`). The ``calibrate`` service
-(prs3_calibration_msgs/Calibrate) runs :func:`prs3_calibration.solve.solve` in an executor
+duplicates nothing (:mod:`prs3_calibration.service.dataset`). The ``calibrate`` service
+(prs3_calibration_msgs/Calibrate) runs :func:`prs3_calibration.service.solve.solve` in an executor
 worker thread from the current parameters (the nominal file at start, then the last
 successful calibration), publishing ``calibration/progress`` every LM iteration; on success
 it publishes ``calibration/parameters`` (transient local) and writes ``output_file``. A
@@ -35,12 +35,12 @@ import sys
 import threading
 import traceback
 
-from prs3_calibration.calibration import CalibrationError
-from prs3_calibration.dataset import (
+from prs3_calibration.core.calibration import CalibrationError
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.service.dataset import (
     checked_reading, DatasetError, DEFAULT_POSITION_LIMITS, ReadingDataset)
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.paths import config_file
-from prs3_calibration.solve import (
+from prs3_calibration.service.paths import config_file
+from prs3_calibration.service.solve import (
     checked_fixed, DEFAULT_MAX_ITERATIONS, solve, solve_settings, write_calibrated_yaml)
 from prs3_calibration_msgs.msg import CalibrationProgress, SingularReading
 from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg

@@ -17,19 +17,19 @@ A plan run for the simulation: commanded moves and releases strung into one enco
 
 Between releases :func:`commanded_move` drives all joints to the next release start
 (kinematic, minimum-jerk: the drives hold the loop closed); :func:`simulate_plan` yields the
-moves, holds and releases (:func:`prs3_calibration.simulator.simulate_release`) of a plan in
-order, at the encoder rate, reproducibly seeded.
+moves, holds and releases (:func:`~prs3_calibration.simulation.simulator.simulate_release`)
+of a plan in order, at the encoder rate, reproducibly seeded.
 """
 
 from dataclasses import dataclass, fields
 import math
 
 import numpy as np
-from prs3_calibration.kinematics import KinematicsError
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.simulator import (
+from prs3_calibration.core.kinematics import KinematicsError
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.singularity import LOCKED_JOINTS
+from prs3_calibration.simulation.simulator import (
     check_encoder, check_rate, encoder_readings, ReleasePhysics, simulate_release)
-from prs3_calibration.singularity import LOCKED_JOINTS
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
     """
     Yield the Segments of a plan run, in order.
 
-    `plan` a prs3_calibration.plan.Plan (or a sequence of (released, locked pair)); before
+    `plan` a prs3_calibration.core.plan.Plan (or a sequence of (released, locked pair)); before
     each release a commanded move (peak speed `move_speed`, m/s) goes from the current pose to
     the release start (the mean of the locked readings); `initial` the readings (3,) the robot
     starts at (default: the first release start). `seed` an int, None or a numpy SeedSequence:

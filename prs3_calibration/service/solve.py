@@ -28,8 +28,8 @@ import os
 from pathlib import Path
 
 import numpy as np
-from prs3_calibration.calibration import calibrate, load_references
-from prs3_calibration.model import parameter_index, PARAMETER_NAMES
+from prs3_calibration.core.calibration import calibrate, load_references
+from prs3_calibration.core.model import parameter_index, PARAMETER_NAMES
 
 #: LM iterations (Jacobian evaluations) allowed per calibration.
 DEFAULT_MAX_ITERATIONS = 100
@@ -95,7 +95,7 @@ def solve_settings(fixed=(), reference_file=None, noise_std=None,
     """
     Return validated :class:`SolveSettings`; raise ValueError with a clear message.
 
-    `reference_file`: YAML for :func:`prs3_calibration.calibration.load_references` (None or
+    `reference_file`: YAML for :func:`prs3_calibration.core.calibration.load_references` (None or
     '' for none). `noise_std`: encoder noise (m), > 0, or None / 0 for unknown.
     `max_iterations` >= 1. `loaded` (priors, references) skips reading the file again.
     """
@@ -123,7 +123,7 @@ def solve(readings, initial, settings, progress=None):
     """
     Calibrate `readings` from `initial` (KinematicParameters) with `settings`.
 
-    Return the :class:`prs3_calibration.calibration.CalibrationResult`; raise
+    Return the :class:`prs3_calibration.core.calibration.CalibrationResult`; raise
     CalibrationError when the inputs cannot be calibrated. `progress(iteration, cost, rms)`
     is called once per LM iteration.
     """

@@ -20,7 +20,7 @@ Each line is a JSON object (metres, seconds)::
     {"released": 0, "q": [0.31, 0.25, 0.26], "stamp": {"sec": 12, "nanosec": 5000},
      "fit_rms": 1.2e-08, "samples_used": 41}
 
-``released`` and ``q`` are those of :class:`prs3_calibration.calibration.Reading`; the other
+``released`` and ``q`` are those of :class:`prs3_calibration.core.calibration.Reading`; the other
 keys describe where the reading came from. Every accepted reading is appended and fsync'd
 before it counts, so a crash loses nothing that was acknowledged; a line cut short by a crash
 (no final newline) is dropped and reported on the next load. A reading identical to one
@@ -36,7 +36,7 @@ import math
 import os
 from pathlib import Path
 
-from prs3_calibration.calibration import Reading
+from prs3_calibration.core.calibration import Reading
 
 #: Default accepted range of every encoder reading (m): a generous sanity bound, not a limit.
 DEFAULT_POSITION_LIMITS = (-1.0, 1.0)

@@ -24,7 +24,7 @@ import argparse
 import math
 import sys
 
-from prs3_calibration.model import PARAMETER_NAMES
+from prs3_calibration.core.model import PARAMETER_NAMES
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -169,8 +169,8 @@ def build_parser():
 
 
 def _nominal(path):
-    from prs3_calibration.model import KinematicParameters
-    from prs3_calibration.paths import config_file
+    from prs3_calibration.core.model import KinematicParameters
+    from prs3_calibration.service.paths import config_file
 
     try:
         return KinematicParameters.from_yaml(path or config_file('nominal_robot.yaml'))
@@ -180,12 +180,12 @@ def _nominal(path):
 
 def run_solve(args):
     """Calibrate a dataset offline; print the table and figures."""
-    from prs3_calibration.calibration import CalibrationError
-    from prs3_calibration.dataset import DatasetError, load_readings
-    from prs3_calibration.paths import config_file
-    from prs3_calibration.report import parameter_table, result_summary
-    from prs3_calibration.solve import DEFAULT_MAX_ITERATIONS, solve, solve_settings
-    from prs3_calibration.solve import write_calibrated_yaml
+    from prs3_calibration.apps.report import parameter_table, result_summary
+    from prs3_calibration.core.calibration import CalibrationError
+    from prs3_calibration.service.dataset import DatasetError, load_readings
+    from prs3_calibration.service.paths import config_file
+    from prs3_calibration.service.solve import DEFAULT_MAX_ITERATIONS, solve, solve_settings
+    from prs3_calibration.service.solve import write_calibrated_yaml
 
     initial = _nominal(args.nominal)
     try:
@@ -213,7 +213,7 @@ def run_solve(args):
 
 def run_plan(args):
     """Write an optimal plan and print its predicted accuracy."""
-    from prs3_calibration.planning import optimal_plan, predict_accuracy
+    from prs3_calibration.core.planning import optimal_plan, predict_accuracy
 
     params = _nominal(args.nominal)
     fixed = tuple(args.fix) or ('d01',)
@@ -237,9 +237,9 @@ def run_plan(args):
 
 def run_calibrate(args, ros_args):
     """Call the calibrate service, echoing progress; print the result."""
-    from prs3_calibration.nodes.client import (
+    from prs3_calibration.apps.report import parameter_table
+    from prs3_calibration.ros.client import (
         format_progress, parameters_vector, RosSession, ServiceUnavailable)
-    from prs3_calibration.report import parameter_table
 
     with RosSession(ros_args=ros_args) as session:
         if not args.quiet:
@@ -262,7 +262,7 @@ def run_calibrate(args, ros_args):
 
 def run_watch(args, ros_args):
     """Echo calibration progress."""
-    from prs3_calibration.nodes.client import FINISHED_STATES, format_progress, RosSession
+    from prs3_calibration.ros.client import FINISHED_STATES, format_progress, RosSession
     from prs3_calibration_msgs.msg import CalibrationProgress
 
     finished = []
@@ -285,7 +285,7 @@ def run_watch(args, ros_args):
 
 def run_demo(args):
     """Run the simulated end-to-end calibration."""
-    from prs3_calibration.demo import DemoError, run
+    from prs3_calibration.apps.demo import DemoError, run
 
     try:
         return EXIT_OK if run(args) else EXIT_FAILED

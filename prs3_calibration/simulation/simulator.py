@@ -49,9 +49,9 @@ curve; every reported sample is projected exactly onto ``f = 0`` at its ``sigma`
 ``{f = 0, c . y = sigma}``), so the closure residual stays at rounding level (no drift) and the
 released joint's maximum is the exact fold of the closure equations.
 
-Between releases, :func:`prs3_calibration.plan_run.commanded_move` drives all joints to the
-next start, and :func:`prs3_calibration.plan_run.simulate_plan` strings moves and releases into
-one stream.
+Between releases, :func:`~prs3_calibration.simulation.plan_run.commanded_move` drives all
+joints to the next start, and :func:`~prs3_calibration.simulation.plan_run.simulate_plan`
+strings moves and releases into one stream.
 
 Outcomes (:class:`ReleaseOutcome`): ``passed_fold`` (the fold was passed; the release ends once
 the joint has retracted by ``retract_margin``), ``stalled`` (the motion stops or reverses before
@@ -65,9 +65,9 @@ import math
 
 import numpy as np
 from numpy.polynomial import chebyshev
-from prs3_calibration.kinematics import (
+from prs3_calibration.core.kinematics import (
     forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
-from prs3_calibration.singularity import LOCKED_JOINTS
+from prs3_calibration.core.singularity import LOCKED_JOINTS
 from scipy.fft import dct
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline

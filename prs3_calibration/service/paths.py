@@ -17,7 +17,7 @@
 from pathlib import Path
 
 PACKAGE = 'prs3_calibration'
-_SOURCE_CONFIG = Path(__file__).resolve().parents[1] / 'config'
+_SOURCE_CONFIG = Path(__file__).resolve().parents[2] / 'config'
 
 
 def config_file(name):

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prs3_calibration.kinematics import (
+from prs3_calibration.core.kinematics import (
     assemble, closure_parameter_jacobian, closure_second_terms, CLOSURE_TOLERANCE,
     forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
 

@@ -12,4 +12,4 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Thin rclpy nodes over the core: the only part of prs3_calibration that imports rclpy."""
+"""The applications: the prs3-calib command line, the demo, reports and plots."""

@@ -35,13 +35,13 @@ import tempfile
 import time
 
 import numpy as np
-from prs3_calibration.dataset import ReadingDataset
-from prs3_calibration.model import KinematicParameters, PARAMETER_NAMES
-from prs3_calibration.paths import config_file
-from prs3_calibration.plan import Plan
-from prs3_calibration.planning import validate
-from prs3_calibration.report import parameter_table
-from prs3_calibration.solve import solve, solve_settings
+from prs3_calibration.apps.report import parameter_table
+from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.planning import validate
+from prs3_calibration.service.dataset import ReadingDataset
+from prs3_calibration.service.paths import config_file
+from prs3_calibration.service.solve import solve, solve_settings
 
 #: Standard deviation (m) of the homing reference for d01 given to the calibrator.
 HOMING_STD = 1e-7
@@ -249,7 +249,7 @@ def _wait(session, nodes, condition, timeout_sec, what):
 
 def run_nodes(args, files, domain):
     """Run the three nodes, the plan and the calibration; return (response, collector)."""
-    from prs3_calibration.nodes.client import parameters_vector, RosSession
+    from prs3_calibration.ros.client import parameters_vector, RosSession
 
     nodes = NodeGroup(node_environment(domain), files['out'] / 'logs')
     collector = Collector()
@@ -330,7 +330,7 @@ def _files(args, out):
 
 def run(args):
     """Run the demo with the parsed ``prs3-calib demo`` arguments; return success (bool)."""
-    from prs3_calibration.nodes.client import parameters_vector
+    from prs3_calibration.ros.client import parameters_vector
 
     wall_start = time.monotonic()
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix='prs3-calib-demo-'))
@@ -394,7 +394,7 @@ def run(args):
 
 
 def _report(args, files, nominal, truth, estimate, std_dev, before, after, collector, stored):
-    from prs3_calibration.plots import plot_convergence, plot_pose_errors, plot_residuals
+    from prs3_calibration.apps.plots import plot_convergence, plot_pose_errors, plot_residuals
 
     _say()
     _say(parameter_table(estimate.as_vector(), std_dev, nominal.as_vector(), truth.as_vector()))

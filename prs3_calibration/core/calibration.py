@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-from prs3_calibration.kinematics import forward_kinematics, KinematicsError
-from prs3_calibration.model import KinematicParameters, parameter_index, PARAMETER_NAMES
-from prs3_calibration.singularity import LOCKED_JOINTS, solve_folds
+from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
+from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
+from prs3_calibration.core.singularity import LOCKED_JOINTS, solve_folds
 from scipy.optimize import least_squares
 import yaml
 

@@ -15,7 +15,7 @@
 """
 Detector node: sensor_msgs/JointState on ``joint_states`` in, SingularReading out.
 
-A thin wrapper over :class:`prs3_calibration.detection.SingularityDetector`: it maps the
+A thin wrapper over :class:`prs3_calibration.detection.detector.SingularityDetector`: it maps the
 message's joint names onto the configured order, converts header stamps (never arrival time) to
 seconds, feeds the detector and publishes each reading on ``output_topic`` (default
 ``singular_readings``, relative so namespaces and remapping apply). Bad messages are dropped,
@@ -26,7 +26,7 @@ import math
 import sys
 
 from builtin_interfaces.msg import Time
-from prs3_calibration.detection import SingularityDetector
+from prs3_calibration.detection.detector import SingularityDetector
 from prs3_calibration_msgs.msg import SingularReading
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 import rclpy

@@ -15,7 +15,7 @@
 """
 Driver-simulator node: a simulated 3-PRS robot that publishes sensor_msgs/JointState.
 
-A thin wrapper over :mod:`prs3_calibration.simulator`. It publishes ``joint_states`` at
+A thin wrapper over :mod:`prs3_calibration.simulation.simulator`. It publishes ``joint_states`` at
 ``rate_hz`` all the time: holding still while idle, and while a plan runs, the commanded moves
 to each release start (all joints moving) and the releases under gravity. Position in m,
 velocity in m/s (noiseless, from the model), names ``joint_names``.
@@ -51,10 +51,11 @@ import sys
 import time
 
 import numpy as np
-from prs3_calibration.model import KinematicParameters
-from prs3_calibration.plan import Plan
-from prs3_calibration.plan_run import simulate_plan
-from prs3_calibration.simulator import encoder_readings, ReleasePhysics, simulate_release
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.simulation.plan_run import simulate_plan
+from prs3_calibration.simulation.simulator import (
+    encoder_readings, ReleasePhysics, simulate_release)
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor

@@ -26,13 +26,13 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from prs3_calibration.calibration import observation_system
-from prs3_calibration.kinematics import assemble, forward_kinematics
-from prs3_calibration.kinematics import inverse_kinematics_masked
-from prs3_calibration.model import ANGLE_PARAMETERS, KinematicParameters, parameter_index
-from prs3_calibration.model import PARAMETER_NAMES
-from prs3_calibration.plan import Plan
-from prs3_calibration.singularity import full_readings, solve_folds
+from prs3_calibration.core.calibration import observation_system
+from prs3_calibration.core.kinematics import assemble, forward_kinematics
+from prs3_calibration.core.kinematics import inverse_kinematics_masked
+from prs3_calibration.core.model import ANGLE_PARAMETERS, KinematicParameters, parameter_index
+from prs3_calibration.core.model import PARAMETER_NAMES
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.singularity import full_readings, solve_folds
 
 #: Locked encoder levels (m) of the nominal robot's working space (DESIGN.md section 6).
 LOCK_BAND = (0.22, 0.31)

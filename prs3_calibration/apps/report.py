@@ -17,7 +17,7 @@
 import math
 
 import numpy as np
-from prs3_calibration.model import ANGLE_PARAMETERS, PARAMETER_NAMES
+from prs3_calibration.core.model import ANGLE_PARAMETERS, PARAMETER_NAMES
 
 
 def display_scale(name):
