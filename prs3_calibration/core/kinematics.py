@@ -26,8 +26,10 @@ IDS takes, `phi` and the horizontal position are the dependent (parasitic) motio
 """
 
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 
 import numpy as np
+from prs3_calibration.core.models import model_named
 
 #: Leg pairs of the closure equations, in residual order.
 PAIRS = ((0, 1), (1, 2), (2, 0))
@@ -52,28 +54,63 @@ class UnreachablePoseError(KinematicsError):
 
 @dataclass(frozen=True)
 class Geometry:
-    """Per-robot constants derived from the parameters (radians, metres)."""
+    """
+    Per-robot constants derived from the parameters of either model (radians, metres).
 
-    azimuth: np.ndarray       # (3,) th_i
-    radial: np.ndarray        # (3, 3) horizontal unit vector of leg i, rows
-    rail: np.ndarray          # (3, 3) rail unit vector r_i, rows
-    leg_length: np.ndarray    # (3,)
-    gamma: np.ndarray         # (3,)
-    d0: np.ndarray            # (3,)
-    platform: np.ndarray      # (3, 3) a'_i in the platform frame, rows
-    platform_sq: np.ndarray   # (3,) |a'_i - a'_j|^2 per pair
+    Per branch i (rows): `origin` a_i, `rail` r_i, `e1`, `e2` the leg's zero and quarter-turn
+    directions on its joint circle, `leg_length`, `d0`, `platform` p_i in the platform frame,
+    `platform_sq` |p_i - p_j|^2 per pair, `lam_upper` the working-mode bound on lam (where the
+    leg is normal to its rail). `azimuth`, `radial` h_i and `gamma` describe the rails;
+    `start_radius` feeds the level start. `jacobian` ({field: (..., P)}) is the exact
+    derivative of the fields with respect to the model's parameters.
+    """
+
+    model: object
+    vector: np.ndarray
+    origin: np.ndarray
+    rail: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+    leg_length: np.ndarray
+    d0: np.ndarray
+    platform: np.ndarray
+    platform_sq: np.ndarray
+    lam_upper: np.ndarray
+    azimuth: np.ndarray
+    radial: np.ndarray
+    gamma: np.ndarray
+    start_radius: np.ndarray
+
+    @cached_property
+    def jacobian(self):
+        """Return {field: d field / dk} (trailing axis: the model's parameters), exact."""
+        jac = self.model.geometry_jacobian(self.vector)
+        diff = PAIR_SIGNS @ self.platform
+        jac['platform_sq'] = 2.0 * np.einsum('kx,kxp->kp', diff,
+                                             np.einsum('km,mxp->kxp', PAIR_SIGNS,
+                                                       jac['platform']))
+        return jac
 
 
 def geometry(params):
-    """Return the :class:`Geometry` of `params` (a KinematicParameters)."""
-    th = params.azimuths
-    radial = np.stack([np.cos(th), np.sin(th), np.zeros(3)], axis=1)
-    cg, sg = np.cos(params.gamma), np.sin(params.gamma)
-    rail = radial * cg[:, None] + np.outer(sg, _EZ)
-    platform = params.r_p * radial
-    diff = PAIR_SIGNS @ platform
-    return Geometry(th, radial, rail, params.l.copy(), params.gamma.copy(), params.d0.copy(),
-                    platform, np.einsum('kx,kx->k', diff, diff))
+    """Return the :class:`Geometry` of `params` (parameters of any kinematic model)."""
+    key = (params.model.name, params.as_vector().tobytes())
+    return _cached_geometry(key)
+
+
+@lru_cache(maxsize=64)
+def _cached_geometry(key):
+    name, raw = key
+    model = model_named(name)
+    vector = np.frombuffer(raw, dtype=float).copy()
+    fields = {n: np.array(v, dtype=float) for n, v in model.geometry_map(vector).items()}
+    fields.update(model.describe(vector))
+    diff = PAIR_SIGNS @ fields['platform']
+    fields['platform_sq'] = np.einsum('kx,kx->k', diff, diff)
+    for value in fields.values():
+        value.setflags(write=False)
+    vector.setflags(write=False)
+    return Geometry(model=model, vector=vector, **fields)
 
 
 @dataclass(frozen=True)
@@ -102,11 +139,10 @@ def loop_terms(params, lam, q, geom=None):
     g = geometry(params) if geom is None else geom
     lam = np.asarray(lam, dtype=float)
     d = np.asarray(q, dtype=float) + g.d0
-    cl, sl = np.cos(lam), np.sin(lam)
-    length = g.leg_length
-    joints = (d[..., None] * g.rail
-              + length[:, None] * (-cl[..., None] * g.radial + sl[..., None] * _EZ))
-    leg_dir = length[:, None] * (sl[..., None] * g.radial + cl[..., None] * _EZ)
+    cl, sl = np.cos(lam)[..., None], np.sin(lam)[..., None]
+    length = g.leg_length[:, None]
+    joints = g.origin + d[..., None] * g.rail + length * (cl * g.e1 + sl * g.e2)
+    leg_dir = length * (cl * g.e2 - sl * g.e1)
     pair_vec = np.einsum('km,...mx->...kx', PAIR_SIGNS, joints)
     f = np.einsum('...kx,...kx->...k', pair_vec, pair_vec) - g.platform_sq
     jac_lam = 2.0 * PAIR_SIGNS * np.einsum('...kx,...cx->...kc', pair_vec, leg_dir)
@@ -126,16 +162,22 @@ def level_start(params, q):
     It is the exact solution for a symmetric robot at equal readings (level platform). The
     arccos argument is clipped to [-1, 1] where a leg cannot reach a level platform.
     """
-    d = np.asarray(q, dtype=float) + params.d0
+    g = geometry(params)
+    d = np.asarray(q, dtype=float) + g.d0 + np.einsum('mx,mx->m', g.origin, g.rail)
     with np.errstate(invalid='ignore'):
-        ratio = (d * np.cos(params.gamma) - params.r_p) / params.l
+        ratio = (d * np.cos(g.gamma) - g.start_radius) / g.leg_length
     return np.arccos(np.clip(ratio, -1.0, 1.0))
 
 
 def in_working_mode(params, lam, jac_lam):
-    """Return a boolean mask (...,): the working mode 0 < lam_i < pi/2 - gamma_i, det > 0."""
+    """
+    Return a boolean mask (...,): the working mode 0 < lam_i < lam_upper_i, det > 0.
+
+    lam_upper_i is where leg i is normal to its rail (90 deg - gamma_i in the 12-parameter
+    model, see :class:`Geometry`).
+    """
     lam = np.asarray(lam)
-    in_box = np.all((lam > 0.0) & (lam < np.pi / 2 - params.gamma), axis=-1)
+    in_box = np.all((lam > 0.0) & (lam < geometry(params).lam_upper), axis=-1)
     return in_box & (np.linalg.det(jac_lam) > 0.0)
 
 
@@ -261,7 +303,7 @@ def _assemble_by_search(params, q, per_axis=6):
     """
     fractions = (np.arange(per_axis) + 0.5) / per_axis
     grid = np.stack(np.meshgrid(fractions, fractions, fractions, indexing='ij'), axis=-1)
-    starts = grid.reshape(-1, 3) * (np.pi / 2 - params.gamma)
+    starts = grid.reshape(-1, 3) * geometry(params).lam_upper
     triples = np.broadcast_to(q, starts.shape)
     lam, converged = solve_closure(params, triples, starts)
     ok = converged & in_working_mode(params, lam, loop_terms(params, lam, triples).jac_lam)
@@ -348,11 +390,68 @@ def inverse_kinematics_masked(params, z, psi, theta, max_iter=30):
     Solve the IDS for a batch of poses without raising for unreachable ones.
 
     Returns (q (..., 3) m, lam (..., 3) rad, reason (...) str array: '' where reachable, else
-    why not). See :func:`inverse_kinematics` for the arguments.
+    why not). See :func:`inverse_kinematics` for the arguments. The closed-form solution of
+    the nearest 12-parameter robot starts Newton on the 9 equations S_i(lam_i, q_i) = P + R p_i
+    in (x, y, phi, q, lam) of the model itself (for a 12-parameter robot the start is exact).
     """
     z, psi, theta = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (z, psi, theta)))
     if not (np.all(np.isfinite(z)) and np.all(np.isfinite(psi)) and np.all(np.isfinite(theta))):
         raise ValueError('pose z (m), psi and theta (rad) must be finite')
+    q, lam, reason, xyphi = _inverse_12(params.approximate_12(), z, psi, theta, max_iter)
+    geom = geometry(params)
+    unknowns = np.concatenate([xyphi, q, lam], axis=-1)
+    tilt_rotation = rotation_zyx(np.zeros_like(z), theta, psi)
+    for _ in range(max_iter):
+        residual, jac = _pose_closure(geom, unknowns, z, tilt_rotation)
+        with np.errstate(all='ignore'):
+            try:
+                step = np.linalg.solve(jac, -residual[..., None])[..., 0]
+            except np.linalg.LinAlgError:   # an exactly singular entry: least squares for all
+                step = np.einsum('...ij,...j->...i', np.linalg.pinv(jac), -residual)
+        step = np.where(np.isfinite(step), step, 0.0)
+        unknowns = unknowns + step
+        if np.max(np.abs(step), initial=0.0) < 1e-15:
+            break
+    residual, _ = _pose_closure(geom, unknowns, z, tilt_rotation)
+    q, lam = unknowns[..., 3:6], unknowns[..., 6:9]
+    closed = np.max(np.abs(residual), axis=-1, initial=0.0) <= 1e-12
+    final = np.full(z.shape, '', dtype=object)
+    final[~closed] = np.where(reason[~closed] == '', 'no platform position places every '
+                              'joint on its leg circle', reason[~closed])
+    working = in_working_mode(params, lam, loop_terms(params, lam, q, geom).jac_lam)
+    final[~working & (final == '')] = ('the pose is outside the working mode '
+                                       '(0 < lam_i < lam_upper_i, det(df/dlam) > 0)')
+    return q, lam, final
+
+
+def _pose_closure(geom, unknowns, z, tilt_rotation):
+    """Return S_i(lam_i, q_i) - (P + R p_i) (..., 9) and its Jacobian (..., 9, 9)."""
+    x, y, phi = unknowns[..., 0], unknowns[..., 1], unknowns[..., 2]
+    q, lam = unknowns[..., 3:6], unknowns[..., 6:9]
+    cf, sf = np.cos(phi), np.sin(phi)
+    zero, one = np.zeros_like(phi), np.ones_like(phi)
+    heading = np.stack([np.stack([cf, -sf, zero], -1), np.stack([sf, cf, zero], -1),
+                        np.stack([zero, zero, one], -1)], axis=-2)
+    rotated = np.einsum('...ij,mj->...mi', heading @ tilt_rotation, geom.platform)
+    position = np.stack([x, y, z], axis=-1)
+    cl, sl = np.cos(lam)[..., None], np.sin(lam)[..., None]
+    length = geom.leg_length[:, None]
+    joints = geom.origin + (q + geom.d0)[..., None] * geom.rail + length * (cl * geom.e1
+                                                                          + sl * geom.e2)
+    residual = joints - position[..., None, :] - rotated                 # (..., 3, 3)
+    jac = np.zeros(z.shape + (3, 3, 9))
+    jac[..., :, 0, 0] = -1.0
+    jac[..., :, 1, 1] = -1.0
+    jac[..., :, :, 2] = -np.cross(_EZ, rotated)
+    leg_dir = length * (cl * geom.e2 - sl * geom.e1)
+    for m in range(3):
+        jac[..., m, :, 3 + m] = geom.rail[m]
+        jac[..., m, :, 6 + m] = leg_dir[..., m, :]
+    return residual.reshape(z.shape + (9,)), jac.reshape(z.shape + (9, 9))
+
+
+def _inverse_12(params, z, psi, theta, max_iter):
+    """Closed-form IDS of a 12-parameter robot; return (q, lam, reason, (x, y, phi))."""
     geom = geometry(params)
     xyphi = np.zeros(z.shape + (3,))
     for _ in range(max_iter):
@@ -385,11 +484,7 @@ def inverse_kinematics_masked(params, z, psi, theta, max_iter=30):
     reason[short & (reason == '')] = 'a leg is too short to reach its spherical joint'
     d = along + np.sqrt(np.maximum(gap, 0.0))
     lam = np.arctan2(height - d * sg, d * cg - rho)
-    q = d - geom.d0
-    working = in_working_mode(params, lam, loop_terms(params, lam, q, geom).jac_lam)
-    reason[~working & (reason == '')] = ('the pose is outside the working mode '
-                                         '(0 < lam_i < 90 deg - gamma_i, det(df/dlam) > 0)')
-    return q, lam, reason
+    return d - geom.d0, lam, reason, xyphi
 
 
 def closure_second_terms(terms):
@@ -401,8 +496,8 @@ def closure_second_terms(terms):
     delta_cm ew[k, c]) and dJ[k, c]/dq_m = 2 S[k, c] S[k, m] ru[m, c] (S = PAIR_SIGNS).
     """
     g = terms.geometry
-    cl, sl = np.cos(terms.lam), np.sin(terms.lam)
-    second = g.leg_length[:, None] * (cl[..., None] * g.radial - sl[..., None] * _EZ)
+    cl, sl = np.cos(terms.lam)[..., None], np.sin(terms.lam)[..., None]
+    second = -g.leg_length[:, None] * (cl * g.e1 + sl * g.e2)
     uu = np.einsum('...mx,...cx->...mc', terms.leg_dir, terms.leg_dir)
     ru = np.einsum('mx,...cx->...mc', g.rail, terms.leg_dir)
     ew = np.einsum('...kx,...cx->...kc', terms.pair_vec, second)
@@ -410,22 +505,20 @@ def closure_second_terms(terms):
 
 
 def closure_parameter_jacobian(params, terms):
-    """Return df/dk (..., 3, 12) (m^2 per m or rad) in PARAMETER_NAMES order at `terms`."""
+    """
+    Return df/dk (..., 3, P) (m^2 per m or rad) in the model's parameter order at `terms`.
+
+    Chain rule through the exact geometry Jacobian: dS_m/dk = da + d dr + r dd0 + c dl +
+    l (cos lam de1 + sin lam de2), c the unit leg direction; df_k/dk = 2 e_k . de_k - d|p|^2.
+    """
     g = terms.geometry
-    cl, sl = np.cos(terms.lam), np.sin(terms.lam)
-    cg, sg = np.cos(g.gamma), np.sin(g.gamma)
-    tangent = np.stack([-g.radial[:, 1], g.radial[:, 0], np.zeros(3)], axis=1)
-    # da_m/dth_m, da_m/dl_m, da_m/dgamma_m, each (..., 3 legs, 3 xyz)
-    da_dth = (terms.d * cg - g.leg_length * cl)[..., None] * tangent
-    da_dl = -cl[..., None] * g.radial + sl[..., None] * _EZ
-    da_dg = terms.d[..., None] * (-sg[:, None] * g.radial + cg[:, None] * _EZ)
-
-    def per_leg(da):
-        return 2.0 * PAIR_SIGNS * np.einsum('...kx,...mx->...km', terms.pair_vec, da)
-
-    sin_pair = np.array([np.sin(g.azimuth[i] - g.azimuth[j]) for i, j in PAIRS])
-    dc_dth = PAIR_SIGNS * (2.0 * params.r_p ** 2 * sin_pair)[:, None]
-    dth = per_leg(da_dth) - dc_dth
-    dr_p = np.broadcast_to(-2.0 * g.platform_sq / params.r_p, terms.f.shape)
-    return np.concatenate([dth[..., 1:], dr_p[..., None], per_leg(da_dl), per_leg(da_dg),
-                           terms.jac_q], axis=-1)
+    jac = g.jacobian
+    cl, sl = np.cos(terms.lam)[..., None], np.sin(terms.lam)[..., None]
+    direction = cl * g.e1 + sl * g.e2                                  # (..., 3, 3)
+    d_joint = (jac['origin'] + terms.d[..., None, None] * jac['rail']
+               + g.rail[:, :, None] * jac['d0'][:, None, :]
+               + direction[..., None] * jac['leg_length'][:, None, :]
+               + g.leg_length[:, None, None] * (cl[..., None] * jac['e1']
+                                                + sl[..., None] * jac['e2']))
+    d_pair = np.einsum('km,...mxp->...kxp', PAIR_SIGNS, d_joint)
+    return 2.0 * np.einsum('...kx,...kxp->...kp', terms.pair_vec, d_pair) - jac['platform_sq']

@@ -18,6 +18,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from prs3_calibration.core.models import EZ, KinematicModel, leg_angle_upper_bound
 import yaml
 
 #: Parameter names in the order used everywhere (vectors, YAML, messages).
@@ -99,6 +100,15 @@ class KinematicParameters:
 
     def __setattr__(self, name, value):
         raise AttributeError('KinematicParameters is immutable')
+
+    @property
+    def model(self):
+        """Return the kinematic model these parameters belong to (the 12-parameter model)."""
+        return TWELVE_PARAMETER_MODEL
+
+    def approximate_12(self):
+        """Return these parameters (the nearest 12-parameter robot of a 12-parameter robot)."""
+        return self
 
     # -- views ------------------------------------------------------------------------------
     @property
@@ -235,3 +245,60 @@ class KinematicParameters:
         return (f'KinematicParameters(alpha={deg * self.alpha:.5f} deg, '
                 f'beta={deg * self.beta:.5f} deg, r_p={1e3 * self.r_p:.4f} mm, '
                 f'l={mm(self.l)} mm, gamma={degrees(self.gamma)} deg, d0={mm(self.d0)} mm)')
+
+
+class TwelveParameterModel(KinematicModel):
+    """
+    The 12-parameter model (docs/design.md section 2) as a per-branch geometry.
+
+    Rails through the origin, a_i = 0; r_i = cos g_i h_i + sin g_i z; e1_i = -h_i, e2_i = z;
+    platform joints p_i = r_p h_i, with h_i the horizontal unit vector at azimuth th_i.
+    """
+
+    name = '12'
+    parameter_names = PARAMETER_NAMES
+    angle_names = ANGLE_PARAMETERS
+
+    @staticmethod
+    def _radial(vector):
+        zero = np.zeros_like(vector[..., 0])
+        azimuth = np.stack([zero, vector[..., 0], vector[..., 1]], axis=-1)
+        radial = np.stack([np.cos(azimuth), np.sin(azimuth), np.zeros_like(azimuth)], axis=-1)
+        return azimuth, radial
+
+    def geometry_map(self, vector):
+        """Return the per-branch geometry (see GEOMETRY_FIELDS) of vectors (..., 12)."""
+        vector = np.asarray(vector)
+        _, radial = self._radial(vector)
+        gamma = vector[..., 6:9]
+        rail = np.cos(gamma)[..., None] * radial + np.sin(gamma)[..., None] * EZ
+        e1 = -radial
+        e2 = np.broadcast_to(EZ, radial.shape).astype(vector.dtype)
+        return {
+            'origin': np.zeros_like(radial), 'rail': rail, 'e1': e1, 'e2': e2,
+            'leg_length': vector[..., 3:6], 'd0': vector[..., 9:12],
+            'platform': vector[..., 2, None, None] * radial,
+            'lam_upper': leg_angle_upper_bound(rail, e1, e2),
+        }
+
+    def describe(self, vector):
+        """Return azimuth (3,), radial (3, 3), gamma (3,) and the level-start radius (3,)."""
+        vector = np.asarray(vector, dtype=float)
+        azimuth, radial = self._radial(vector)
+        return {'azimuth': azimuth, 'radial': radial, 'gamma': vector[6:9].copy(),
+                'start_radius': np.full(3, vector[2])}
+
+    def parameters(self, vector):
+        """Return KinematicParameters for a vector (12,)."""
+        return KinematicParameters.from_vector(vector)
+
+    def embed(self, params):
+        """Return `params` unchanged (a 12-parameter set); refuse any other model."""
+        if not isinstance(params, KinematicParameters):
+            raise ValueError(f'the 12-parameter model cannot represent {type(params).__name__}; '
+                             'nothing is downgraded silently')
+        return params
+
+
+#: The 12-parameter model (docs/design.md section 2).
+TWELVE_PARAMETER_MODEL = TwelveParameterModel()

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 from prs3_calibration.core.calibration import observation_system
-from prs3_calibration.core.kinematics import assemble, forward_kinematics
+from prs3_calibration.core.kinematics import assemble, forward_kinematics, geometry
 from prs3_calibration.core.kinematics import inverse_kinematics_masked
 from prs3_calibration.core.model import ANGLE_PARAMETERS, KinematicParameters, parameter_index
 from prs3_calibration.core.model import PARAMETER_NAMES
@@ -62,7 +62,7 @@ def _perturbations(params, count, seed, variation=VARIATION):
 
 
 def _margins_ok(params, lam):
-    upper = np.pi / 2 - params.gamma - ANGLE_MARGIN
+    upper = geometry(params).lam_upper - ANGLE_MARGIN
     return np.all((lam > ANGLE_MARGIN) & (lam < upper), axis=-1)
 
 

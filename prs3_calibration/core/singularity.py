@@ -128,7 +128,7 @@ class Folds:
 
     `released` (N,); `q_locked` (N, 2) m; `q_star` (N,) m, the singular readings; `lam` (N, 3)
     rad at the fold; `curvature` (N,) d^2 q_i / ds^2 along the unit-speed lam tangent (m/rad^2,
-    negative at a maximum); `dq_dk` (N, 12) (m per m or rad, PARAMETER_NAMES order);
+    negative at a maximum); `dq_dk` (N, P) (m per m or rad, in the model's parameter order);
     `dq_dlocked` (N, 2); `cold` (N,) True where the branch was traced (no usable warm start);
     `valid` (N,) False only for releases that have no valid fold (with `allow_invalid`);
     `start` (N,) m the released joints' readings at release and `start_lam` (N, 3) rad the
@@ -199,7 +199,7 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, start, start_l
     f_vv = 2.0 * np.einsum('nkx,nkx->nk', de, de) + 2.0 * np.einsum(
         'km,nkm,nm->nk', PAIR_SIGNS, ew, v ** 2)
     curvature = -np.einsum('nk,nk->n', w, f_vv) / w_f_rel
-    in_box = np.all((lam > 0.0) & (lam < np.pi / 2 - geom.gamma), axis=1)
+    in_box = np.all((lam > 0.0) & (lam < geom.lam_upper), axis=1)
     residual = np.max(np.abs(terms.f), axis=1)
     checks = (
         (~np.isfinite(q_rel) | ~(residual <= CLOSURE_TOLERANCE),
@@ -307,7 +307,7 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
             if np.max(np.abs(correction)) < 1e-13:
                 converged = True
                 break
-        lam_ok = np.all((y_new[:3] > 0.0) & (y_new[:3] < np.pi / 2 - geom.gamma))
+        lam_ok = np.all((y_new[:3] > 0.0) & (y_new[:3] < geom.lam_upper))
         if not converged or np.linalg.norm(y_new - predicted) > 0.5 * h:
             h /= 2.0
             if h < 1e-9:
@@ -315,7 +315,7 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
             continue
         if not lam_ok:
             raise NoSingularityError('the working branch leaves the working mode '
-                                     '(0 < lam < 90 deg - gamma) before any fold')
+                                     '(0 < lam < lam_upper) before any fold')
         f, jac = evaluate(y_new)
         t_new = tangent(jac, t)
         points.append(y_new.copy())
@@ -358,7 +358,7 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
             raise ValueError('warm start must come from the same releases')
         lam_w, q_w, ok = _fold_newton(params, released, q_locked, warm.lam, warm.q_star)
         ok &= np.max(np.abs(lam_w - warm.lam), axis=1) < WARM_START_MAX_MOVE
-        ok &= np.all((lam_w > 0.0) & (lam_w < np.pi / 2 - params.gamma), axis=1)
+        ok &= np.all((lam_w > 0.0) & (lam_w < geometry(params).lam_upper), axis=1)
         # The release must still start in the working mode for the fold to be met.
         start_w, start_ok = assemble(params, start_triples, lam0=warm.start_lam, search=False)
         ok &= start_ok & (np.max(np.abs(start_w - warm.start_lam), axis=1) < WARM_START_MAX_MOVE)
@@ -397,7 +397,7 @@ def singular_reading(params, released, q_locked, start=None):
 
 
 def singular_reading_derivatives(params, released, q_locked, start=None):
-    """Return (q* (m), dq*/dk (12,), dq*/dq_locked (2,)) for one release (envelope theorem)."""
+    """Return (q* (m), dq*/dk (P,), dq*/dq_locked (2,)) for one release (envelope theorem)."""
     folds = solve_folds(params, released, q_locked, start=start)
     return float(folds.q_star[0]), folds.dq_dk[0], folds.dq_dlocked[0]
 
@@ -424,7 +424,7 @@ def _closes(params, q, lam0, max_iter=100, tolerance=1e-15):
             damping *= 10.0
             if damping > 1e6:
                 break
-    feasible = cost <= tolerance ** 2 and np.all((lam > 0) & (lam < np.pi / 2 - geom.gamma))
+    feasible = cost <= tolerance ** 2 and np.all((lam > 0) & (lam < geom.lam_upper))
     return bool(feasible), lam
 
 
