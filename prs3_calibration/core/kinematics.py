@@ -118,7 +118,8 @@ class LoopTerms:
     """
     The closure residuals and first derivatives at a batch of loop states.
 
-    Shapes (batch ...): `joints` a_i (..., 3, 3); `leg_dir` u_i = da_i/dlam_i (..., 3, 3);
+    Shapes (batch ...): `joints` S_i (..., 3, 3); `leg_dir` u_i = dS_i/dlam_i (..., 3, 3);
+    `leg_second` d^2 S_i / dlam_i^2 (..., 3, 3);
     `pair_vec` e_k = a_i - a_j (..., 3, 3); `f` (..., 3) m^2; `jac_lam` df/dlam (..., 3, 3)
     m^2/rad; `jac_q` df/dq (..., 3, 3) m (also df/dd0).
     """
@@ -128,6 +129,7 @@ class LoopTerms:
     d: np.ndarray
     joints: np.ndarray
     leg_dir: np.ndarray
+    leg_second: np.ndarray
     pair_vec: np.ndarray
     f: np.ndarray
     jac_lam: np.ndarray
@@ -143,11 +145,12 @@ def loop_terms(params, lam, q, geom=None):
     length = g.leg_length[:, None]
     joints = g.origin + d[..., None] * g.rail + length * (cl * g.e1 + sl * g.e2)
     leg_dir = length * (cl * g.e2 - sl * g.e1)
+    leg_second = -length * (cl * g.e1 + sl * g.e2)
     pair_vec = np.einsum('km,...mx->...kx', PAIR_SIGNS, joints)
     f = np.einsum('...kx,...kx->...k', pair_vec, pair_vec) - g.platform_sq
     jac_lam = 2.0 * PAIR_SIGNS * np.einsum('...kx,...cx->...kc', pair_vec, leg_dir)
     jac_q = 2.0 * PAIR_SIGNS * np.einsum('...kx,cx->...kc', pair_vec, g.rail)
-    return LoopTerms(g, lam, d, joints, leg_dir, pair_vec, f, jac_lam, jac_q)
+    return LoopTerms(g, lam, d, joints, leg_dir, leg_second, pair_vec, f, jac_lam, jac_q)
 
 
 def closure(params, lam, q):
@@ -416,8 +419,8 @@ def inverse_kinematics_masked(params, z, psi, theta, max_iter=30):
     q, lam = unknowns[..., 3:6], unknowns[..., 6:9]
     closed = np.max(np.abs(residual), axis=-1, initial=0.0) <= 1e-12
     final = np.full(z.shape, '', dtype=object)
-    final[~closed] = np.where(reason[~closed] == '', 'no platform position places every '
-                              'joint on its leg circle', reason[~closed])
+    unexplained = 'no platform position places every joint on its leg circle'
+    final[~closed] = np.where(reason[~closed] == '', unexplained, reason[~closed])
     working = in_working_mode(params, lam, loop_terms(params, lam, q, geom).jac_lam)
     final[~working & (final == '')] = ('the pose is outside the working mode '
                                        '(0 < lam_i < lam_upper_i, det(df/dlam) > 0)')
@@ -496,8 +499,7 @@ def closure_second_terms(terms):
     delta_cm ew[k, c]) and dJ[k, c]/dq_m = 2 S[k, c] S[k, m] ru[m, c] (S = PAIR_SIGNS).
     """
     g = terms.geometry
-    cl, sl = np.cos(terms.lam)[..., None], np.sin(terms.lam)[..., None]
-    second = -g.leg_length[:, None] * (cl * g.e1 + sl * g.e2)
+    second = terms.leg_second
     uu = np.einsum('...mx,...cx->...mc', terms.leg_dir, terms.leg_dir)
     ru = np.einsum('mx,...cx->...mc', g.rail, terms.leg_dir)
     ew = np.einsum('...kx,...cx->...kc', terms.pair_vec, second)
