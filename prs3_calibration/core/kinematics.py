@@ -439,8 +439,8 @@ def _pose_closure(geom, unknowns, z, tilt_rotation):
     position = np.stack([x, y, z], axis=-1)
     cl, sl = np.cos(lam)[..., None], np.sin(lam)[..., None]
     length = geom.leg_length[:, None]
-    joints = geom.origin + (q + geom.d0)[..., None] * geom.rail + length * (cl * geom.e1
-                                                                          + sl * geom.e2)
+    circle = length * (cl * geom.e1 + sl * geom.e2)
+    joints = geom.origin + (q + geom.d0)[..., None] * geom.rail + circle
     residual = joints - position[..., None, :] - rotated                 # (..., 3, 3)
     jac = np.zeros(z.shape + (3, 3, 9))
     jac[..., :, 0, 0] = -1.0
