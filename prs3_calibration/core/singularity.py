@@ -34,6 +34,8 @@ from prs3_calibration.core.kinematics import (
 LOCKED_JOINTS = ((1, 2), (0, 2), (0, 1))
 #: Largest warm-start move of the leg angles (rad) still taken as the same fold.
 WARM_START_MAX_MOVE = 0.1
+#: Largest locked-level distance (m) over which a solved fold seeds a neighbouring release.
+NEIGHBOUR_RADIUS = 0.012
 
 
 class NoSingularityError(KinematicsError):
@@ -331,7 +333,8 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
     raise NoSingularityError(f'no fold within {max_steps} tracing steps')
 
 
-def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid=False):
+def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid=False,
+                seed_neighbours=True):
     """
     Solve the singular readings of a batch of releases, with derivatives.
 
@@ -342,7 +345,9 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
     released joints' readings at release (default: mean of the locked readings). Returns
     :class:`Folds`; raises NoSingularityError naming the first bad release, unless
     `allow_invalid`, which marks such releases in `.valid` instead (their values are
-    meaningless).
+    meaningless). Cold releases are solved in batches (`seed_neighbours`): a few are traced,
+    the others seeded from the nearest solved release of the same joint in locked-level space
+    (see :func:`_cold_folds`); without it every cold release is traced.
     """
     released, q_locked = _check_release(released, q_locked)
     n = released.size
@@ -363,15 +368,85 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
         start_w, start_ok = assemble(params, start_triples, lam0=warm.start_lam, search=False)
         ok &= start_ok & (np.max(np.abs(start_w - warm.start_lam), axis=1) < WARM_START_MAX_MOVE)
         lam[ok], q_rel[ok], start_lam[ok], cold = lam_w[ok], q_w[ok], start_w[ok], ~ok
-    for i in np.flatnonzero(cold):
+    _cold_folds(params, released, q_locked, starts, start_triples, np.flatnonzero(cold), lam,
+                q_rel, start_lam, allow_invalid, seed_neighbours)
+    return _finish(params, released, q_locked, lam, q_rel, cold, starts, start_lam,
+                   allow_invalid)
+
+
+def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_rel, start_lam,
+                allow_invalid, seed_neighbours):
+    """
+    Solve the folds of releases `todo` in place (lam, q_rel, start_lam), without warm starts.
+
+    Per released joint, one release (the nearest the joint's locked-level centroid) is traced;
+    every other walks from it in locked-level space in steps of at most NEIGHBOUR_RADIUS, all
+    walks batched: at each step fold Newton starts from the previous step's fold, and the
+    start assembly from the previous start. A step is accepted under the warm-start checks
+    (converged, leg angles moved < WARM_START_MAX_MOVE, in the working-mode box, start
+    assembles); a release whose walk fails is traced (the reference method). The folds met
+    are the same: a fold and its start move continuously with the locked readings.
+    """
+    todo = np.asarray(todo, dtype=int)
+    upper = geometry(params).lam_upper
+
+    def trace(i):
         try:
             lam[i], q_rel[i], start_lam[i] = _cold_fold(params, released[i], q_locked[i],
                                                         starts[i])
+            return True
         except NoSingularityError:
             if not allow_invalid:
                 raise
-    return _finish(params, released, q_locked, lam, q_rel, cold, starts, start_lam,
-                   allow_invalid)
+            return False
+
+    if not seed_neighbours:
+        for i in todo:
+            trace(i)
+        return
+    walkers, origins = [], []
+    for joint in range(3):
+        rows = todo[released[todo] == joint]
+        if rows.size == 0:
+            continue
+        order = np.argsort(np.linalg.norm(q_locked[rows] - q_locked[rows].mean(axis=0), axis=1))
+        anchor = next((int(rows[n]) for n in order if trace(rows[n])), None)
+        if anchor is None:
+            continue
+        others = rows[rows != anchor]
+        walkers.append(others)
+        origins.append(np.full(others.size, anchor))
+    if not walkers:
+        return
+    rows, origin = np.concatenate(walkers), np.concatenate(origins)
+    locked, start = q_locked[origin].copy(), starts[origin].copy()
+    lam_w, q_w, start_w = lam[origin].copy(), q_rel[origin].copy(), start_lam[origin].copy()
+    walking = np.ones(rows.size, dtype=bool)
+    arrived = np.zeros(rows.size, dtype=bool)
+    while np.any(walking):
+        n = np.flatnonzero(walking)
+        gap = q_locked[rows[n]] - locked[n]
+        distance = np.linalg.norm(gap, axis=1)
+        fraction = np.minimum(1.0, NEIGHBOUR_RADIUS / np.maximum(distance, 1e-300))
+        next_locked = locked[n] + fraction[:, None] * gap
+        next_start = start[n] + fraction * (starts[rows[n]] - start[n])
+        lam_n, q_n, ok = _fold_newton(params, released[rows[n]], next_locked, lam_w[n], q_w[n])
+        ok &= np.max(np.abs(lam_n - lam_w[n]), axis=1) < WARM_START_MAX_MOVE
+        ok &= np.all((lam_n > 0.0) & (lam_n < upper), axis=1)
+        triples = full_readings(released[rows[n]], next_locked, next_start)
+        start_n, start_ok = assemble(params, triples, lam0=start_w[n], search=False)
+        ok &= start_ok & (np.max(np.abs(start_n - start_w[n]), axis=1) < WARM_START_MAX_MOVE)
+        step = n[ok]
+        locked[step], start[step] = next_locked[ok], next_start[ok]
+        lam_w[step], q_w[step], start_w[step] = lam_n[ok], q_n[ok], start_n[ok]
+        done = step[fraction[ok] >= 1.0]
+        arrived[done] = True
+        walking[done] = False
+        walking[n[~ok]] = False
+    lam[rows[arrived]], q_rel[rows[arrived]] = lam_w[arrived], q_w[arrived]
+    start_lam[rows[arrived]] = start_w[arrived]
+    for i in rows[~arrived]:
+        trace(i)
 
 
 def _cold_fold(params, released, q_locked, start):
