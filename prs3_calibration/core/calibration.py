@@ -27,7 +27,9 @@ import math
 
 import numpy as np
 from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
+from prs3_calibration.core.gauge import gauge_held_names, gauge_representative
 from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
+from prs3_calibration.core.models import model_named, model_of_vector
 from prs3_calibration.core.singularity import LOCKED_JOINTS, solve_folds
 from scipy.optimize import least_squares
 import yaml
@@ -172,10 +174,11 @@ def describe_direction(direction, names=PARAMETER_NAMES, count=4):
     return ' '.join(f'{direction[i]:+.2f} {names[i]}' for i in order)
 
 
-def _check_names(names, what):
+def _check_names(names, what, model=None):
     names = tuple(names)
     for name in names:
-        parameter_index(name)  # raises naming the unknown parameter
+        # raises naming the unknown parameter
+        (parameter_index if model is None else model.parameter_index)(name)
     if len(set(names)) != len(names):
         raise CalibrationError(f'{what}: a parameter is named twice: {", ".join(names)}')
     return names
@@ -199,11 +202,12 @@ class _Problem:
     """Residuals and Jacobian of one calibration, with warm-started fold solves."""
 
     def __init__(self, readings, initial, free, priors, references, noise_std, progress):
+        self.model = initial.model
         self.released = np.array([r.released for r in readings])
         self.q_locked = np.array([r.q_locked for r in readings])
         self.measured = np.array([r.value for r in readings])
         self.initial = initial.as_vector()
-        self.free = np.array([parameter_index(n) for n in free], dtype=int)
+        self.free = np.array([self.model.parameter_index(n) for n in free], dtype=int)
         self.priors = priors
         self.references = list(references)
         self.sigma = UNKNOWN_NOISE_SCALE if noise_std is None else float(noise_std)
@@ -225,7 +229,7 @@ class _Problem:
         if key in self.cache:
             return self.cache[key]
         k = self.full(x)
-        params = KinematicParameters.from_vector(k)
+        params = self.model.parameters(k)
         folds = solve_folds(params, self.released, self.q_locked, warm=self.folds)
         self.folds = folds
         residual, jac = observation_system(k, folds, self.measured, self.sigma, self.priors,
@@ -270,9 +274,9 @@ def observation_system(k, folds, measured, sigma, priors, references):
     rows = [(folds.q_star - measured) / scale]
     jacs = [folds.dq_dk / scale[:, None]]
     for name, (value, std) in priors.items():
-        index = parameter_index(name)
+        index = model_of_vector(k).parameter_index(name)
         rows.append(np.array([(k[index] - value) / std]))
-        unit = np.zeros((1, 12))
+        unit = np.zeros((1, k.size))
         unit[0, index] = 1.0 / std
         jacs.append(unit)
     for reference in references:
@@ -289,10 +293,11 @@ def height_and_gradient(k, q, step=1e-7):
     Central differences: each costs one FDS (no nested fold solve), accurate to ~1e-9.
     """
     def height(vector):
-        return float(forward_kinematics(KinematicParameters.from_vector(vector), q).position[2])
-    gradient = np.empty(12)
-    for i in range(12):
-        dk = np.zeros(12)
+        return float(forward_kinematics(model_of_vector(vector).parameters(vector),
+                                        q).position[2])
+    gradient = np.empty(k.size)
+    for i in range(k.size):
+        dk = np.zeros(k.size)
         dk[i] = step
         gradient[i] = (height(k + dk) - height(k - dk)) / (2.0 * step)
     return height(k), gradient
@@ -309,7 +314,7 @@ def _reference_kind(fixed, priors, references):
 
 
 def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std=None,
-              progress=None, max_iterations=100):
+              progress=None, max_iterations=100, model='12'):
     """
     Identify the kinematic parameters from singular readings by Levenberg-Marquardt.
 
@@ -323,15 +328,24 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
     bounds them (as 2 x max_iterations residual evaluations, an LM iteration costing one or
     two). Returns :class:`CalibrationResult`; raises CalibrationError when the inputs cannot
     be calibrated (too few readings, readings the model cannot produce near `initial`,
-    unknown names).
+    unknown names). `model` '12' or 'extended' (docs/design.md section 8): a 12-parameter
+    `initial` is embedded in the extended model, whose gauge is held by the convention of
+    core.gauge (its 15 held parameters at `initial`'s gauge representative); the result's
+    parameters are then that model's.
     """
-    if not isinstance(initial, KinematicParameters):
-        raise CalibrationError('initial must be a KinematicParameters')
+    try:
+        model = model_named(model)
+        initial = model.embed(initial)
+    except ValueError as error:
+        raise CalibrationError(str(error)) from None
+    gauge = gauge_held_names(model)
+    if gauge:
+        initial = gauge_representative(initial, reference=initial)
     readings = _as_readings(readings)
     priors = dict(priors or {})
     try:
-        fixed = _check_names(fixed, 'fixed')
-        _check_names(priors, 'priors')
+        fixed = _check_names(fixed, 'fixed', model)
+        _check_names(priors, 'priors', model)
     except ValueError as error:
         raise CalibrationError(str(error)) from None
     for name, prior in priors.items():
@@ -346,7 +360,7 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
     if noise_std is not None and not (math.isfinite(noise_std) and noise_std > 0.0):
         raise CalibrationError(f'noise_std must be > 0 m or None, got {noise_std!r}')
     references = list(references)
-    free = tuple(n for n in PARAMETER_NAMES if n not in fixed)
+    free = tuple(n for n in model.parameter_names if n not in fixed and n not in gauge)
     rows = len(readings) + len(priors) + len(references)
     if rows < len(free):
         raise CalibrationError(
@@ -361,7 +375,8 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
     solution = least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale='jac',
                              ftol=1e-15, xtol=1e-15, gtol=1e-15,
                              max_nfev=2 * max_iterations)
-    return _summarise(problem, solution, readings, initial, fixed, priors, references, free)
+    return _summarise(problem, solution, readings, initial, fixed, priors, references, free,
+                      gauge)
 
 
 def _unproducible(readings, params, error):
@@ -375,24 +390,26 @@ def _unproducible(readings, params, error):
             f'reading for their locked readings): {error}')
 
 
-def _summarise(problem, solution, readings, initial, fixed, priors, references, free):
+def _summarise(problem, solution, readings, initial, fixed, priors, references, free,
+               gauge=()):
     x = solution.x
     warnings = []
     try:
         residual, jac = problem.evaluate(x)
     except (KinematicsError, ValueError) as error:
         raise CalibrationError(f'calibration ended at invalid parameters: {error}') from None
-    params = KinematicParameters.from_vector(problem.full(x))
+    params = problem.model.parameters(problem.full(x))
+    size, names = problem.model.size, problem.model.parameter_names
     differences = problem.folds.q_star - problem.measured
     n_rows, n_free = jac.shape
     column_norm = np.linalg.norm(jac, axis=0)
     column_norm[column_norm == 0.0] = 1.0
     _, singular, vt = np.linalg.svd(jac / column_norm, full_matrices=False)
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else math.inf
-    weak = np.zeros(12)
+    weak = np.zeros(size)
     weak[problem.free] = vt[-1] / column_norm
     weak /= np.linalg.norm(weak)
-    covariance = np.zeros((12, 12))
+    covariance = np.zeros((size, size))
     rank_deficient = not condition < RANK_DEFICIENT_CONDITION
     if not rank_deficient:
         inverse = np.linalg.inv(jac.T @ jac)
@@ -411,9 +428,15 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
         correlation = covariance / np.outer(std_dev, std_dev)
     if condition > CONDITION_WARNING:
         warnings.append(f'ill-conditioned problem (condition number {condition:.3g}); weakest '
-                        f'parameter combination: {describe_direction(weak)}')
+                        f'parameter combination: {describe_direction(weak, names)}')
     reference = _reference_kind(fixed, priors, references)
-    if reference == 'none':
+    if gauge:
+        reference = 'gauge convention'
+        warnings.append('extended model: the base and platform frames are the gauge '
+                        'convention\'s (d01 held at its initial value); absolute accuracy in '
+                        'an external frame needs an external registration (measured platform '
+                        'points), which encoder-only readings cannot give')
+    elif reference == 'none':
         warnings.append('no absolute reference (known d0 or height observation): the platform '
                         'height is weakly determined (common d0 shift)')
     success = bool(solution.success)
@@ -426,7 +449,7 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     if rank_deficient:
         success = False
         message = (f'rank-deficient problem (condition number {condition:.3g}): the readings '
-                   f'do not determine {describe_direction(weak)}; add releases of other joints '
+                   f'do not determine {describe_direction(weak, names)}; add releases of other joints '
                    'and locked levels, or hold parameters fixed')
     elif suspects:
         success = False

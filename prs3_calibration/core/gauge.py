@@ -206,3 +206,8 @@ def held_indices(model=EXTENDED_MODEL):
     if model is not EXTENDED_MODEL:
         return np.zeros(0, dtype=int)
     return np.array([EXTENDED_MODEL.parameter_index(n) for n in GAUGE_HELD])
+
+
+def gauge_held_names(model):
+    """Return the names of the gauge-held parameters of `model` (empty for '12')."""
+    return GAUGE_HELD if model is EXTENDED_MODEL else ()

@@ -38,6 +38,7 @@ PAIR_SIGNS = np.array([[1.0, -1.0, 0.0], [0.0, 1.0, -1.0], [-1.0, 0.0, 1.0]])
 #: Closure residual (m^2) below which a loop counts as closed.
 CLOSURE_TOLERANCE = 1e-13
 _EZ = np.array([0.0, 0.0, 1.0])
+_NEXT = [1, 2, 0]
 
 
 class KinematicsError(ValueError):
@@ -143,13 +144,15 @@ def loop_terms(params, lam, q, geom=None):
     d = np.asarray(q, dtype=float) + g.d0
     cl, sl = np.cos(lam)[..., None], np.sin(lam)[..., None]
     length = g.leg_length[:, None]
-    joints = g.origin + d[..., None] * g.rail + length * (cl * g.e1 + sl * g.e2)
+    circle = length * (cl * g.e1 + sl * g.e2)
+    joints = g.origin + d[..., None] * g.rail + circle
     leg_dir = length * (cl * g.e2 - sl * g.e1)
-    leg_second = -length * (cl * g.e1 + sl * g.e2)
-    pair_vec = np.einsum('km,...mx->...kx', PAIR_SIGNS, joints)
-    f = np.einsum('...kx,...kx->...k', pair_vec, pair_vec) - g.platform_sq
-    jac_lam = 2.0 * PAIR_SIGNS * np.einsum('...kx,...cx->...kc', pair_vec, leg_dir)
-    jac_q = 2.0 * PAIR_SIGNS * np.einsum('...kx,cx->...kc', pair_vec, g.rail)
+    leg_second = -circle
+    # Pair k joins legs PAIRS[k] = (k, k + 1 mod 3): e_k = S_k - S_(k+1) (PAIR_SIGNS rows).
+    pair_vec = joints - joints[..., _NEXT, :]
+    f = np.sum(pair_vec * pair_vec, axis=-1) - g.platform_sq
+    jac_lam = 2.0 * PAIR_SIGNS * (pair_vec @ np.swapaxes(leg_dir, -1, -2))
+    jac_q = 2.0 * PAIR_SIGNS * (pair_vec @ g.rail.T)
     return LoopTerms(g, lam, d, joints, leg_dir, leg_second, pair_vec, f, jac_lam, jac_q)
 
 
@@ -522,5 +525,5 @@ def closure_parameter_jacobian(params, terms):
                + direction[..., None] * jac['leg_length'][:, None, :]
                + g.leg_length[:, None, None] * (cl[..., None] * jac['e1']
                                                 + sl[..., None] * jac['e2']))
-    d_pair = np.einsum('km,...mxp->...kxp', PAIR_SIGNS, d_joint)
-    return 2.0 * np.einsum('...kx,...kxp->...kp', terms.pair_vec, d_pair) - jac['platform_sq']
+    d_pair = d_joint - d_joint[..., _NEXT, :, :]
+    return 2.0 * (terms.pair_vec[..., None, :] @ d_pair)[..., 0, :] - jac['platform_sq']
