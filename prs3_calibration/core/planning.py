@@ -29,8 +29,9 @@ import numpy as np
 from prs3_calibration.core.calibration import observation_system
 from prs3_calibration.core.kinematics import assemble, forward_kinematics, geometry
 from prs3_calibration.core.kinematics import inverse_kinematics_masked
-from prs3_calibration.core.model import ANGLE_PARAMETERS, KinematicParameters, parameter_index
-from prs3_calibration.core.model import PARAMETER_NAMES
+from prs3_calibration.core.gauge import gauge_held_names
+from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
+from prs3_calibration.core.models import model_named
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.singularity import full_readings, solve_folds
 
@@ -46,16 +47,21 @@ VARIATION = (3e-3, math.radians(0.5))
 ANGLE_MARGIN = math.radians(0.5)
 
 
+def _variation(model, names, variation=VARIATION):
+    """Return the +-variation (m or rad) of each named parameter of `model`."""
+    return np.array([variation[1] if n in model.angle_names else variation[0] for n in names])
+
+
 def _perturbations(params, count, seed, variation=VARIATION):
     """Return `count` parameter sets within +-variation of `params` (corners included)."""
     rng = np.random.default_rng(seed)
-    scale = np.array([variation[1] if n in ANGLE_PARAMETERS else variation[0]
-                      for n in PARAMETER_NAMES])
-    signs = rng.choice([-1.0, 1.0], size=(count, 12))
+    model = params.model
+    scale = _variation(model, model.parameter_names, variation)
+    signs = rng.choice([-1.0, 1.0], size=(count, model.size))
     out = []
     for s in signs:
         try:
-            out.append(KinematicParameters.from_vector(params.as_vector() + s * scale))
+            out.append(model.parameters(params.as_vector() + s * scale))
         except ValueError:
             continue
     return out
@@ -149,13 +155,17 @@ class Workspace:
     """
     A random set of working-space configurations with the pose sensitivities there.
 
-    `q` (M, 3) m; `position_jacobian` (M, 3, 12) d(platform centre)/dk; `rotation_jacobian`
-    (M, 3, 12) d(rotation vector)/dk, at fixed encoder readings (DESIGN order).
+    `q` (M, 3) m; `position_jacobian` (M, 3, P) d(platform centre)/dk; `rotation_jacobian`
+    (M, 3, P) d(rotation vector)/dk, at fixed encoder readings (the model's parameter order);
+    `centroid` (M, 3) the spherical joints' centroid (m) and `centroid_jacobian` (M, 3, P)
+    its derivative (independent of the platform frame, so of the platform gauge).
     """
 
     q: np.ndarray
     position_jacobian: np.ndarray
     rotation_jacobian: np.ndarray
+    centroid: np.ndarray = None
+    centroid_jacobian: np.ndarray = None
 
 
 def workspace(params, count=200, band=LOCK_BAND, seed=0, step=1e-7):
@@ -168,18 +178,22 @@ def workspace(params, count=200, band=LOCK_BAND, seed=0, step=1e-7):
         q = np.vstack([q, trial[ok & _margins_ok(params, lam)]])
     q = q[:count]
     base = forward_kinematics(params, q)
-    position_jac = np.empty((count, 3, 12))
-    rotation_jac = np.empty((count, 3, 12))
+    model = params.model
+    position_jac = np.empty((count, 3, model.size))
+    rotation_jac = np.empty((count, 3, model.size))
+    centroid_jac = np.empty((count, 3, model.size))
     k = params.as_vector()
-    for i in range(12):
-        dk = np.zeros(12)
+    for i in range(model.size):
+        dk = np.zeros(model.size)
         dk[i] = step
-        plus = forward_kinematics(KinematicParameters.from_vector(k + dk), q, lam0=base.lam)
-        minus = forward_kinematics(KinematicParameters.from_vector(k - dk), q, lam0=base.lam)
+        plus = forward_kinematics(model.parameters(k + dk), q, lam0=base.lam)
+        minus = forward_kinematics(model.parameters(k - dk), q, lam0=base.lam)
         position_jac[:, :, i] = (plus.position - minus.position) / (2 * step)
+        centroid_jac[:, :, i] = (plus.joints.mean(axis=1) - minus.joints.mean(axis=1)) / (
+            2 * step)
         rotation_jac[:, :, i] = _rotation_vector(
             plus.rotation @ np.swapaxes(minus.rotation, -1, -2)) / (2 * step)
-    return Workspace(q, position_jac, rotation_jac)
+    return Workspace(q, position_jac, rotation_jac, base.joints.mean(axis=1), centroid_jac)
 
 
 def _rotation_vector(rotation):
@@ -195,7 +209,7 @@ def _rotation_vector(rotation):
 
 
 def _observation_rows(params, plan, noise_std, priors, references):
-    """Return the weighted Jacobian rows (rows, 12) of a plan's readings, priors, references."""
+    """Return the weighted Jacobian rows (rows, P) of a plan's readings, priors, references."""
     folds = solve_folds(params, plan.released, plan.q_locked)
     return observation_system(params.as_vector(), folds, folds.q_star, noise_std,
                               priors or {}, references)[1]
@@ -204,10 +218,12 @@ def _observation_rows(params, plan, noise_std, priors, references):
 @dataclass(frozen=True)
 class AccuracyPrediction:
     """
-    Predicted accuracy of a plan (m, rad; 12-vectors in DESIGN order, 0 where fixed).
+    Predicted accuracy of a plan (m, rad; vectors in the model's order, 0 where fixed).
 
     `position_rms` RMS platform-centre error over the working space; `position_rms_relative`
-    the same with the common vertical offset removed; `orientation_rms` RMS rotation error.
+    the same with the common vertical offset removed; `orientation_rms` RMS rotation error;
+    `position_rms_aligned` the RMS error of the spherical joints' centroid left after the best
+    rigid motion of the base frame (the gauge-aligned figure of the extended model).
     """
 
     std_dev: np.ndarray
@@ -216,11 +232,26 @@ class AccuracyPrediction:
     position_rms: float
     position_rms_relative: float
     orientation_rms: float
+    position_rms_aligned: float = math.nan
 
 
-def _free_indices(fixed):
-    fixed_index = {parameter_index(n) for n in fixed}
-    return np.array([i for i in range(12) if i not in fixed_index])
+def _free_indices(fixed, model=TWELVE_PARAMETER_MODEL):
+    """Return the indices of the parameters of `model` neither fixed nor held by its gauge."""
+    fixed_index = {model.parameter_index(n) for n in tuple(fixed) + gauge_held_names(model)}
+    return np.array([i for i in range(model.size) if i not in fixed_index])
+
+
+def _aligned_weight(space, free):
+    """Return W (p, p): mean squared joint-centroid error after the best rigid alignment."""
+    jac = space.centroid_jacobian[:, :, free].reshape(-1, len(free))
+    centred = space.centroid - space.centroid.mean(axis=0)
+    # Rigid-motion basis of the platform centres: 3 translations, 3 small rotations w x c.
+    rigid = np.concatenate([np.tile(np.eye(3), (len(centred), 1)),
+                            np.stack([np.cross(axis, centred) for axis in np.eye(3)],
+                                     axis=-1).reshape(-1, 3)], axis=1)
+    basis, _ = np.linalg.qr(rigid)
+    residual = jac - basis @ (basis.T @ jac)
+    return residual.T @ residual / len(centred)
 
 
 def _pose_weights(space, free):
@@ -237,34 +268,45 @@ def _pose_weights(space, free):
 
 
 def predict_accuracy(plan, params, noise_std, fixed=(), priors=None, references=(),
-                     space=None):
+                     space=None, model=None):
     """
     Predict the parameter std devs and the RMS pose error a plan will reach.
 
-    `noise_std` encoder noise (m); `fixed`, `priors`, `references` as in calibrate(); `space`
-    a :class:`Workspace` (default: 200 random configurations of `params`). Linearised at
-    `params`: the pose error of the calibrated model at readings q is -dFDS/dk dk.
+    `noise_std` encoder noise (m); `fixed`, `priors`, `references`, `model` as in
+    calibrate() (default: `params`' own model; the extended model's gauge is held as there);
+    `space` a :class:`Workspace` of the same model (default: 200 random configurations of
+    `params`). Linearised at `params`: the pose error of the calibrated model at readings q
+    is -dFDS/dk dk.
     """
-    free = _free_indices(fixed)
+    params = _in_model(params, model)
+    free = _free_indices(fixed, params.model)
     rows = _observation_rows(params, plan, noise_std, priors, references)[:, free]
     information = rows.T @ rows
     norms = np.linalg.norm(rows, axis=0)
     singular = np.linalg.svd(rows / norms, compute_uv=False)
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else math.inf
-    covariance = np.zeros((12, 12))
+    size = params.model.size
+    covariance = np.zeros((size, size))
     covariance[np.ix_(free, free)] = np.linalg.pinv(information)
     space = workspace(params) if space is None else space
     w_abs, w_rel, w_rot = _pose_weights(space, free)
     cov = covariance[np.ix_(free, free)]
+    aligned = float(np.sqrt(np.trace(_aligned_weight(space, free) @ cov)))
     return AccuracyPrediction(
         std_dev=np.sqrt(np.diag(covariance)), covariance=covariance, condition_number=condition,
         position_rms=float(np.sqrt(np.trace(w_abs @ cov))),
         position_rms_relative=float(np.sqrt(np.trace(w_rel @ cov))),
-        orientation_rms=float(np.sqrt(np.trace(w_rot @ cov))))
+        orientation_rms=float(np.sqrt(np.trace(w_rot @ cov))), position_rms_aligned=aligned)
+
+
+def _in_model(params, model):
+    """Return `params` embedded in `model` (name or model; None: its own)."""
+    return params if model is None else model_named(model).embed(params)
 
 
 def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, references=(),
-                 candidates=None, criterion='pose', space=None, max_exchange_passes=10):
+                 candidates=None, criterion='pose', space=None, max_exchange_passes=10,
+                 model=None):
     """
     Return a greedy optimal plan of `count` releases chosen from `candidates`.
 
@@ -273,23 +315,27 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
     most increases det(information); exchange passes (Fedorov) then swap picks for better
     candidates until none helps. Candidates may repeat. The search starts from a weak prior
     (VARIATION) so the first picks are defined; the returned plan is sorted by released joint
-    and locked readings, an easy order to run.
+    and locked readings, an easy order to run. `model` (default: `params`' own) as in
+    calibrate(): for the extended model the gauge is held and 'pose' minimises the
+    gauge-aligned platform position error (`fixed` d01 is then part of the gauge).
     """
     if criterion not in ('pose', 'd-optimal'):
         raise ValueError(f"criterion must be 'pose' or 'd-optimal', got {criterion!r}")
+    params = _in_model(params, model)
+    gauge = gauge_held_names(params.model)
+    fixed = tuple(n for n in fixed if n not in gauge)
     candidates = candidate_configurations(params) if candidates is None else candidates
     space = workspace(params) if space is None else space
-    free = _free_indices(fixed)
+    free = _free_indices(fixed, params.model)
     rows = _observation_rows(params, candidates, noise_std, None, ())[:, free]
     extra = _observation_rows(params, Plan(np.zeros(0, int), np.zeros((0, 2))), noise_std,
                               priors, references)[:, free] if (priors or references) else None
-    weak = np.array([VARIATION[1] if PARAMETER_NAMES[i] in ANGLE_PARAMETERS else VARIATION[0]
-                     for i in free])
+    weak = _variation(params.model, [params.model.parameter_names[i] for i in free])
     information = np.diag(1.0 / weak ** 2)
     if extra is not None:
         information += extra.T @ extra
     cov = np.linalg.inv(information)
-    weight = _pose_weights(space, free)[0]
+    weight = _aligned_weight(space, free) if gauge else _pose_weights(space, free)[0]
 
     def gains(cov):
         a = cov @ rows.T                                   # (p, C)

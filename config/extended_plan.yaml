@@ -1,0 +1,307 @@
+# Recommended plan for the extended model: 150 releases chosen by
+# optimal_plan(nominal, 150, noise_std=1e-6, model='extended') from the default candidates
+# (greedy + exchange on the predicted gauge-aligned joint-centroid error). Predicted at 1 um
+# encoder noise: 1.5 um RMS after the best rigid alignment; identifies all 21 combinations
+# (36 distinct configurations, condition number 3.3e4).
+# 3-PRS measurement plan (metres)
+releases:
+- released: 0
+  locked: [0.2075, 0.245]
+- released: 0
+  locked: [0.2075, 0.245]
+- released: 0
+  locked: [0.2075, 0.245]
+- released: 0
+  locked: [0.2075, 0.245]
+- released: 0
+  locked: [0.2075, 0.245]
+- released: 0
+  locked: [0.2075, 0.2975]
+- released: 0
+  locked: [0.2075, 0.2975]
+- released: 0
+  locked: [0.2075, 0.2975]
+- released: 0
+  locked: [0.2075, 0.2975]
+- released: 0
+  locked: [0.2075, 0.2975]
+- released: 0
+  locked: [0.245, 0.2075]
+- released: 0
+  locked: [0.245, 0.2075]
+- released: 0
+  locked: [0.245, 0.2075]
+- released: 0
+  locked: [0.245, 0.2075]
+- released: 0
+  locked: [0.245, 0.2075]
+- released: 0
+  locked: [0.2525, 0.2525]
+- released: 0
+  locked: [0.2525, 0.2525]
+- released: 0
+  locked: [0.2525, 0.2525]
+- released: 0
+  locked: [0.2525, 0.2525]
+- released: 0
+  locked: [0.2525, 0.2525]
+- released: 0
+  locked: [0.2525, 0.2525]
+- released: 0
+  locked: [0.2525, 0.2525]
+- released: 0
+  locked: [0.29, 0.2975]
+- released: 0
+  locked: [0.29, 0.2975]
+- released: 0
+  locked: [0.2975, 0.2075]
+- released: 0
+  locked: [0.2975, 0.2075]
+- released: 0
+  locked: [0.2975, 0.2075]
+- released: 0
+  locked: [0.2975, 0.2075]
+- released: 0
+  locked: [0.305, 0.2375]
+- released: 0
+  locked: [0.3125, 0.3275]
+- released: 0
+  locked: [0.3125, 0.3275]
+- released: 0
+  locked: [0.3125, 0.3275]
+- released: 0
+  locked: [0.3125, 0.3275]
+- released: 0
+  locked: [0.3125, 0.3275]
+- released: 0
+  locked: [0.32, 0.2975]
+- released: 0
+  locked: [0.32, 0.2975]
+- released: 0
+  locked: [0.32, 0.2975]
+- released: 0
+  locked: [0.32, 0.2975]
+- released: 0
+  locked: [0.32, 0.2975]
+- released: 0
+  locked: [0.335, 0.335]
+- released: 0
+  locked: [0.335, 0.335]
+- released: 0
+  locked: [0.335, 0.335]
+- released: 1
+  locked: [0.2, 0.2075]
+- released: 1
+  locked: [0.2, 0.2075]
+- released: 1
+  locked: [0.2, 0.245]
+- released: 1
+  locked: [0.2, 0.245]
+- released: 1
+  locked: [0.2, 0.245]
+- released: 1
+  locked: [0.2, 0.245]
+- released: 1
+  locked: [0.2, 0.245]
+- released: 1
+  locked: [0.2, 0.245]
+- released: 1
+  locked: [0.2, 0.2975]
+- released: 1
+  locked: [0.2, 0.2975]
+- released: 1
+  locked: [0.2, 0.2975]
+- released: 1
+  locked: [0.2, 0.2975]
+- released: 1
+  locked: [0.2, 0.2975]
+- released: 1
+  locked: [0.2375, 0.2075]
+- released: 1
+  locked: [0.2375, 0.2075]
+- released: 1
+  locked: [0.2375, 0.2075]
+- released: 1
+  locked: [0.2375, 0.2075]
+- released: 1
+  locked: [0.2375, 0.2075]
+- released: 1
+  locked: [0.2375, 0.2075]
+- released: 1
+  locked: [0.2375, 0.245]
+- released: 1
+  locked: [0.2375, 0.305]
+- released: 1
+  locked: [0.245, 0.245]
+- released: 1
+  locked: [0.245, 0.245]
+- released: 1
+  locked: [0.245, 0.245]
+- released: 1
+  locked: [0.245, 0.245]
+- released: 1
+  locked: [0.245, 0.245]
+- released: 1
+  locked: [0.245, 0.245]
+- released: 1
+  locked: [0.245, 0.245]
+- released: 1
+  locked: [0.2975, 0.2075]
+- released: 1
+  locked: [0.2975, 0.2075]
+- released: 1
+  locked: [0.2975, 0.2075]
+- released: 1
+  locked: [0.2975, 0.2075]
+- released: 1
+  locked: [0.2975, 0.2075]
+- released: 1
+  locked: [0.2975, 0.2975]
+- released: 1
+  locked: [0.2975, 0.2975]
+- released: 1
+  locked: [0.2975, 0.32]
+- released: 1
+  locked: [0.2975, 0.32]
+- released: 1
+  locked: [0.2975, 0.32]
+- released: 1
+  locked: [0.2975, 0.32]
+- released: 1
+  locked: [0.2975, 0.32]
+- released: 1
+  locked: [0.305, 0.2375]
+- released: 1
+  locked: [0.305, 0.305]
+- released: 1
+  locked: [0.305, 0.305]
+- released: 1
+  locked: [0.3275, 0.305]
+- released: 1
+  locked: [0.3275, 0.305]
+- released: 1
+  locked: [0.3275, 0.305]
+- released: 1
+  locked: [0.3275, 0.305]
+- released: 1
+  locked: [0.3275, 0.305]
+- released: 1
+  locked: [0.3275, 0.305]
+- released: 1
+  locked: [0.3275, 0.305]
+- released: 1
+  locked: [0.335, 0.335]
+- released: 1
+  locked: [0.335, 0.335]
+- released: 1
+  locked: [0.335, 0.335]
+- released: 1
+  locked: [0.335, 0.335]
+- released: 1
+  locked: [0.335, 0.335]
+- released: 2
+  locked: [0.2, 0.2075]
+- released: 2
+  locked: [0.2, 0.2075]
+- released: 2
+  locked: [0.2, 0.245]
+- released: 2
+  locked: [0.2, 0.245]
+- released: 2
+  locked: [0.2, 0.245]
+- released: 2
+  locked: [0.2, 0.245]
+- released: 2
+  locked: [0.2, 0.245]
+- released: 2
+  locked: [0.2, 0.245]
+- released: 2
+  locked: [0.2, 0.2975]
+- released: 2
+  locked: [0.2, 0.2975]
+- released: 2
+  locked: [0.2, 0.2975]
+- released: 2
+  locked: [0.2, 0.2975]
+- released: 2
+  locked: [0.2, 0.2975]
+- released: 2
+  locked: [0.2375, 0.2075]
+- released: 2
+  locked: [0.2375, 0.2075]
+- released: 2
+  locked: [0.2375, 0.2075]
+- released: 2
+  locked: [0.2375, 0.2075]
+- released: 2
+  locked: [0.2375, 0.2075]
+- released: 2
+  locked: [0.2375, 0.2075]
+- released: 2
+  locked: [0.2375, 0.245]
+- released: 2
+  locked: [0.2375, 0.245]
+- released: 2
+  locked: [0.245, 0.245]
+- released: 2
+  locked: [0.245, 0.245]
+- released: 2
+  locked: [0.245, 0.245]
+- released: 2
+  locked: [0.245, 0.245]
+- released: 2
+  locked: [0.245, 0.245]
+- released: 2
+  locked: [0.245, 0.245]
+- released: 2
+  locked: [0.2975, 0.2075]
+- released: 2
+  locked: [0.2975, 0.2075]
+- released: 2
+  locked: [0.2975, 0.2075]
+- released: 2
+  locked: [0.2975, 0.2075]
+- released: 2
+  locked: [0.2975, 0.2075]
+- released: 2
+  locked: [0.2975, 0.2975]
+- released: 2
+  locked: [0.2975, 0.2975]
+- released: 2
+  locked: [0.2975, 0.2975]
+- released: 2
+  locked: [0.2975, 0.2975]
+- released: 2
+  locked: [0.2975, 0.32]
+- released: 2
+  locked: [0.2975, 0.32]
+- released: 2
+  locked: [0.2975, 0.32]
+- released: 2
+  locked: [0.2975, 0.32]
+- released: 2
+  locked: [0.2975, 0.32]
+- released: 2
+  locked: [0.305, 0.2375]
+- released: 2
+  locked: [0.3275, 0.305]
+- released: 2
+  locked: [0.3275, 0.305]
+- released: 2
+  locked: [0.3275, 0.305]
+- released: 2
+  locked: [0.3275, 0.305]
+- released: 2
+  locked: [0.3275, 0.305]
+- released: 2
+  locked: [0.3275, 0.305]
+- released: 2
+  locked: [0.3275, 0.305]
+- released: 2
+  locked: [0.335, 0.335]
+- released: 2
+  locked: [0.335, 0.335]
+- released: 2
+  locked: [0.335, 0.335]
+- released: 2
+  locked: [0.335, 0.335]
