@@ -1,0 +1,163 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Benchmark the extended model on robots as built (docs/design.md section 8).
+
+Robots: the simulated robot (config/simulated_robot.yaml, no errors beyond the 12 parameters)
+and that robot with random per-branch errors beyond the 12 parameters (rail points and
+platform joints +-L, revolute axis tilt and yaw +-A) at two scales, several robots each (seeds
+fixed). Plan: config/extended_plan.yaml (150 releases). Per robot, calibrations from the
+nominal robot:
+
+- extended model, noise-free readings: gauge-aligned prediction error (model FK vs truth FK at
+  the same encoder readings, spherical-joint centroid, after the best rigid motion);
+- extended model, 1 um Gaussian noise on every encoder: gauge-aligned RMS, and its ratio to
+  predict_accuracy's gauge-aligned figure;
+- 12-parameter model (all 12 free), noise-free: gauge-aligned RMS on the same robot.
+
+Speed: batched cold folds against tracing each release (same process), and the time of one
+extended calibration from nominal on the plan's 150 readings.
+
+Run from the repository root: ``python3 -m bench.extended_model [--quick] [--robots N]``.
+"""
+
+import argparse
+from pathlib import Path
+import statistics
+import time
+
+import numpy as np
+from prs3_calibration.core.calibration import calibrate, Reading
+from prs3_calibration.core.extended_model import ExtendedParameters
+from prs3_calibration.core.kinematics import assemble, forward_kinematics
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.planning import predict_accuracy
+from prs3_calibration.core.singularity import solve_folds
+from prs3_calibration.simulation.as_built import as_built
+
+ROOT = Path(__file__).resolve().parents[1]
+DEG = np.pi / 180.0
+#: Error scales beyond the 12 parameters: (label, length m, angle rad).
+SCALES = (('0.1 mm / 0.05 deg', 1e-4, 0.05 * DEG), ('0.3 mm / 0.2 deg', 3e-4, 0.2 * DEG))
+NOISE = 1e-6
+
+
+def readings_of(robot, plan, noise_std=0.0, rng=None):
+    """Return the Readings of `robot` for `plan`, with Gaussian noise on all encoders (m)."""
+    q = solve_folds(robot, plan.released, plan.q_locked).readings
+    if noise_std:
+        q = q + rng.normal(0.0, noise_std, size=q.shape)
+    return [Reading(int(j), t) for j, t in zip(plan.released, q)]
+
+
+def test_readings(robot, count=200, seed=7):
+    """Return `count` encoder triples (m) where `robot` assembles in the working mode."""
+    rng = np.random.default_rng(seed)
+    trial = rng.uniform(0.22, 0.31, size=(4 * count, 3))
+    _, ok = assemble(robot, trial, search=False)
+    return trial[ok][:count]
+
+
+def aligned_error(model, truth, q):
+    """
+    Return (RMS, max) (m) of the joint-centroid error of `model` against `truth` at readings q.
+
+    Both FDS at the same encoder readings; the model's centroids are first moved by the rigid
+    motion that best fits them onto the truth's (Kabsch), which removes the gauge.
+    """
+    a = forward_kinematics(model, q).joints.mean(axis=1)
+    b = forward_kinematics(truth, q).joints.mean(axis=1)
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))])
+    rotation = vt.T @ flip @ u.T
+    error = np.linalg.norm((a - ca) @ rotation.T + cb - b, axis=1)
+    return float(np.sqrt(np.mean(error ** 2))), float(error.max())
+
+
+def robots(count, seed):
+    """Return [(label, robot)]: the simulated robot, then `count` as-built robots per scale."""
+    simulated = KinematicParameters.from_yaml(ROOT / 'config' / 'simulated_robot.yaml')
+    out = [('simulated (no extra errors)', ExtendedParameters.from_12(simulated))]
+    rng = np.random.default_rng(seed)
+    for label, length, angle in SCALES:
+        out += [(label, as_built(simulated, rng, length, angle)) for _ in range(count)]
+    return out
+
+
+def speed(plan, robot, nominal, releases):
+    """Print batched against one-by-one cold folds, and one extended calibration's time."""
+    subset = plan.take(np.linspace(0, len(plan.released) - 1, releases).astype(int))
+    start = time.perf_counter()
+    traced = solve_folds(robot, subset.released, subset.q_locked, seed_neighbours=False)
+    t_traced = time.perf_counter() - start
+    start = time.perf_counter()
+    batched = solve_folds(robot, subset.released, subset.q_locked)
+    t_batched = time.perf_counter() - start
+    agree = np.max(np.abs(traced.q_star - batched.q_star))
+    print(f'cold folds, {releases} releases: traced one by one {t_traced:.2f} s, '
+          f'batched {t_batched:.2f} s (ratio {t_traced / t_batched:.1f}x; folds agree to '
+          f'{agree:.1e} m)')
+    readings = readings_of(robot, plan)
+    start = time.perf_counter()
+    result = calibrate(readings, nominal, model='extended', noise_std=NOISE)
+    print(f'extended calibration from nominal, {len(readings)} readings: '
+          f'{time.perf_counter() - start:.2f} s ({result.iterations} iterations, success '
+          f'{result.success})')
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--quick', action='store_true',
+                        help='one robot per scale and a smaller pose set (< 1 min)')
+    parser.add_argument('--robots', type=int, default=5, help='robots per error scale')
+    parser.add_argument('--seed', type=int, default=2026)
+    args = parser.parse_args(argv)
+    count = 1 if args.quick else args.robots
+    plan = Plan.from_yaml(ROOT / 'config' / 'extended_plan.yaml')
+    nominal = KinematicParameters.nominal()
+    predicted = predict_accuracy(plan, nominal, NOISE, model='extended').position_rms_aligned
+    print(f'plan: config/extended_plan.yaml, {len(plan.released)} releases; predicted '
+          f'gauge-aligned RMS at {NOISE * 1e6:g} um noise: {predicted * 1e6:.2f} um')
+    cases = robots(count, args.seed)
+    speed(plan, cases[1][1], nominal, 30 if args.quick else len(plan.released))
+    rng = np.random.default_rng(args.seed + 1)
+    rows = {}
+    print(f'{"robot":28s} {"ext clean max":>14s} {"ext 1um RMS":>12s} {"ratio":>6s} '
+          f'{"12-par RMS":>11s}')
+    for label, truth in cases:
+        q = test_readings(truth, count=100 if args.quick else 300)
+        clean = calibrate(readings_of(truth, plan), nominal, model='extended', noise_std=NOISE)
+        noisy = calibrate(readings_of(truth, plan, NOISE, rng), nominal, model='extended',
+                          noise_std=NOISE)
+        twelve = calibrate(readings_of(truth, plan), nominal, noise_std=NOISE)
+        e_clean = aligned_error(clean.parameters, truth, q)[1]
+        e_noisy = aligned_error(noisy.parameters, truth, q)[0]
+        e_twelve = aligned_error(twelve.parameters, truth, q)[0]
+        rows.setdefault(label, []).append((e_clean, e_noisy, e_twelve))
+        print(f'{label:28s} {e_clean:14.1e} {e_noisy * 1e6:9.2f} um {e_noisy / predicted:6.2f} '
+              f'{e_twelve * 1e6:8.2f} um')
+    print('summary per scale (median / worst):')
+    for label, values in rows.items():
+        clean, noisy, twelve = zip(*values)
+        print(f'  {label:28s} clean max {max(clean):.1e} m; 1 um noise '
+              f'{statistics.median(noisy) * 1e6:.2f} / {max(noisy) * 1e6:.2f} um (ratio to '
+              f'predicted {statistics.median(noisy) / predicted:.2f}); 12-parameter '
+              f'{statistics.median(twelve) * 1e6:.1f} / {max(twelve) * 1e6:.1f} um')
+
+
+if __name__ == '__main__':
+    main()
