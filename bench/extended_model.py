@@ -112,11 +112,11 @@ def speed(plan, robot, nominal, releases):
           f'batched {t_batched:.2f} s (ratio {t_traced / t_batched:.1f}x; folds agree to '
           f'{agree:.1e} m)')
     readings = readings_of(robot, plan)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     result = calibrate(readings, nominal, model='extended', noise_std=NOISE)
     print(f'extended calibration from nominal, {len(readings)} readings: '
-          f'{time.perf_counter() - start:.2f} s ({result.iterations} iterations, success '
-          f'{result.success})')
+          f'{time.perf_counter() - start:.2f} s wall, {time.process_time() - cpu:.2f} s CPU '
+          f'({result.iterations} iterations, success {result.success})')
 
 
 def main(argv=None):

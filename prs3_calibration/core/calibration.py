@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
 from prs3_calibration.core.gauge import gauge_held_names, gauge_representative
+from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
 from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
 from prs3_calibration.core.models import model_named, model_of_vector
 from prs3_calibration.core.singularity import LOCKED_JOINTS, solve_folds
@@ -432,8 +432,8 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     reference = _reference_kind(fixed, priors, references)
     if gauge:
         reference = 'gauge convention'
-        warnings.append('extended model: the base and platform frames are the gauge '
-                        'convention\'s (d01 held at its initial value); absolute accuracy in '
+        warnings.append('extended model: the base and platform frames are those of the gauge '
+                        'convention (d01 held at its initial value); absolute accuracy in '
                         'an external frame needs an external registration (measured platform '
                         'points), which encoder-only readings cannot give')
     elif reference == 'none':
@@ -449,8 +449,8 @@ def _summarise(problem, solution, readings, initial, fixed, priors, references, 
     if rank_deficient:
         success = False
         message = (f'rank-deficient problem (condition number {condition:.3g}): the readings '
-                   f'do not determine {describe_direction(weak, names)}; add releases of other joints '
-                   'and locked levels, or hold parameters fixed')
+                   f'do not determine {describe_direction(weak, names)}; add releases of other '
+                   'joints and locked levels, or hold parameters fixed')
     elif suspects:
         success = False
         worst = ', '.join(f'{differences[i] * 1e6:+.1f} um' for i in suspects)

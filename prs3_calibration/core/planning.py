@@ -27,9 +27,9 @@ import math
 
 import numpy as np
 from prs3_calibration.core.calibration import observation_system
+from prs3_calibration.core.gauge import gauge_held_names
 from prs3_calibration.core.kinematics import assemble, forward_kinematics, geometry
 from prs3_calibration.core.kinematics import inverse_kinematics_masked
-from prs3_calibration.core.gauge import gauge_held_names
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
 from prs3_calibration.core.models import model_named
 from prs3_calibration.core.plan import Plan
