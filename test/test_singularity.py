@@ -267,6 +267,16 @@ def test_warm_start_equals_the_cold_solve(folds):
         assert np.max(np.abs(warm.q_star - result.q_star)) > 1e-7   # the folds did move
 
 
+def test_batched_cold_folds_equal_tracing_every_release(folds):
+    # The fixture's cold folds walk from one traced release per joint (seed_neighbours).
+    name, params, result = folds
+    traced = solve_folds(params, result.released, result.q_locked, seed_neighbours=False)
+    assert np.max(np.abs(traced.q_star - result.q_star)) <= 1e-13, name
+    assert np.max(np.abs(traced.lam - result.lam)) <= 1e-12, name
+    assert np.max(np.abs(traced.start_lam - result.start_lam)) <= 1e-12, name
+    assert np.max(np.abs(traced.dq_dk - result.dq_dk)) <= 1e-12, name
+
+
 def test_warm_and_cold_solves_agree_on_which_releases_have_a_fold():
     """
     A warm start must not change the answer: here the cold solve (rightly) finds no fold.
