@@ -15,11 +15,13 @@
 """
 Closure equations of the 3-PRS loop, their derivatives, and the FDS and IDS.
 
-Conventions (DESIGN.md section 2): leg i has azimuth th_i = (0, alpha, beta); its revolute joint
-sits at b_i = d_i [cos th_i cos g_i, sin th_i cos g_i, sin g_i] with d_i = q_i + d0_i; its
-spherical joint at a_i = b_i + l_i [-cos lam_i cos th_i, -cos lam_i sin th_i, sin lam_i]. The
-closure residuals f = (f01, f12, f20), f_ij = |a_i - a_j|^2 - |a'_i - a'_j|^2 (m^2). Every
-function is vectorised: `lam` and `q` may carry any leading batch shape (..., 3).
+Written once for every kinematic model (core.models; docs/design.md sections 2 and 8): branch
+i's spherical joint sits at S_i = a_i + (d0_i + q_i) r_i + l_i (cos lam_i e1_i + sin lam_i e2_i)
+(the 12-parameter model: a_i = 0, r_i at azimuth th_i = (0, alpha, beta) and inclination g_i,
+e1_i = -h_i, e2_i = z); the closure residuals f = (f01, f12, f20),
+f_ij = |S_i - S_j|^2 - |p_i - p_j|^2 (m^2), p_i the platform joints in the platform frame.
+Every function takes parameters of either model and is vectorised: `lam` and `q` may carry
+any leading batch shape (..., 3).
 
 Platform orientation: R = Rz(phi) Ry(theta) Rx(psi); `psi` and `theta` are the tilt angles the
 IDS takes, `phi` and the horizontal position are the dependent (parasitic) motions.
@@ -303,8 +305,8 @@ def _assemble_by_search(params, q, per_axis=6):
     """
     Return the working-mode lam (3,) at one triple q by multi-start Newton over the box.
 
-    The working mode is the unique closure solution in 0 < lam_i < 90 deg - gamma_i with
-    det(df/dlam) > 0 (DESIGN.md 2), so any start that converges there finds it; a grid of
+    The working mode is the unique closure solution in 0 < lam_i < lam_upper_i with
+    det(df/dlam) > 0 (docs/design.md 2), so any start that converges there finds it; a grid of
     starts covers configurations near a fold, where Newton from eq. 9 lands on a neighbour.
     """
     fractions = (np.arange(per_axis) + 0.5) / per_axis
@@ -323,7 +325,7 @@ def assemble(params, q, lam0=None, search=True):
     Return (lam (..., 3) rad, ok (...) mask): working-mode assemblies at readings q (m).
 
     Newton on the 3x3 closure system from the eq. 9 start (or `lam0`); a result in the box
-    0 < lam_i < 90 deg - gamma_i with det(df/dlam) > 0 is the working mode (DESIGN.md 2). With
+    0 < lam_i < lam_upper_i with det(df/dlam) > 0 is the working mode (docs/design.md 2). With
     `search`, entries Newton misses (far from the start, near a fold, strongly tilted or
     asymmetric robots) are searched by multi-start Newton over the box. Never raises for a loop
     that does not close: `ok` is False there.

@@ -220,7 +220,7 @@ class KinematicParameters:
 
     @classmethod
     def nominal(cls):
-        """Return the design-drawing robot of DESIGN.md section 6."""
+        """Return the design-drawing robot of docs/design.md section 6."""
         deg = math.pi / 180.0
         return cls(120 * deg, 240 * deg, 0.10, (0.30,) * 3, (30 * deg,) * 3, (0.10,) * 3)
 

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Measurement plans and the accuracy they promise, before the robot moves (DESIGN.md 4).
+Measurement plans and the accuracy they promise, before the robot moves (docs/design.md 4).
 
 Candidates are releases (released joint, two locked readings) over the feasible band that stay
 feasible when the parameters vary by a few mm / tenths of a degree. Plans: the paper's (3 joints
@@ -35,7 +35,7 @@ from prs3_calibration.core.models import model_named
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.singularity import full_readings, solve_folds
 
-#: Locked encoder levels (m) of the nominal robot's working space (DESIGN.md section 6).
+#: Locked encoder levels (m) of the nominal robot's working space (docs/design.md section 6).
 LOCK_BAND = (0.22, 0.31)
 #: Band (m) searched for candidate locked readings; feasibility screening trims it.
 CANDIDATE_BAND = (0.20, 0.34)

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Singular readings: the released joint's maximum on the working branch (DESIGN.md section 3).
+Singular readings: the released joint's maximum on the working branch (docs/design.md section 3).
 
 With joints j, k locked, the released joint i and the platform form a 1-DOF loop whose reading
 q_i rises to a fold of the closure equations (det(df/dlam) = 0) and falls. The fold is solved
@@ -131,7 +131,8 @@ class Folds:
     `released` (N,); `q_locked` (N, 2) m; `q_star` (N,) m, the singular readings; `lam` (N, 3)
     rad at the fold; `curvature` (N,) d^2 q_i / ds^2 along the unit-speed lam tangent (m/rad^2,
     negative at a maximum); `dq_dk` (N, P) (m per m or rad, in the model's parameter order);
-    `dq_dlocked` (N, 2); `cold` (N,) True where the branch was traced (no usable warm start);
+    `dq_dlocked` (N, 2); `cold` (N,) True where no warm start was usable (the fold was traced,
+    or walked from a traced neighbour);
     `valid` (N,) False only for releases that have no valid fold (with `allow_invalid`);
     `start` (N,) m the released joints' readings at release and `start_lam` (N, 3) rad the
     working-mode assembly there (warm solves check the start still assembles).
