@@ -20,6 +20,7 @@ the independently solved singular reading, every sample must close the loop, ene
 balance, and stalls and limits must be told apart from passed folds.
 """
 
+import itertools
 import math
 
 import numpy as np
@@ -27,7 +28,8 @@ from prs3_calibration.core.kinematics import (
     closure, forward_kinematics, loop_terms, NoAssemblyError)
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
-from prs3_calibration.core.singularity import LOCKED_JOINTS, singular_reading
+from prs3_calibration.core.singularity import (
+    LOCKED_JOINTS, NoSingularityError, singular_reading)
 from prs3_calibration.simulation.plan_run import commanded_move, simulate_plan
 from prs3_calibration.simulation.simulator import (
     encoder_readings, INTEGRATION_RTOL, ReleaseOutcome, simulate_release, SimulationError)
@@ -275,6 +277,53 @@ def test_bad_input_is_rejected_naming_the_field(call, field):
 def test_a_start_that_does_not_assemble_is_a_simulation_error():
     with pytest.raises(SimulationError, match='does not assemble'):
         simulate_release(NOMINAL, 0, (0.45, 0.45))
+
+
+# Asymmetric robots of a few mm and degrees from nominal; the first is the one whose release
+# (joint 0, locks 0.245 / 0.28 m) once crashed in the end-of-motion search.
+SWEEP_ROBOTS = [
+    KinematicParameters(np.radians(117), np.radians(238), 0.095, (0.29, 0.305, 0.31),
+                        np.radians([32, 28, 31]), (0.095, 0.105, 0.1)),
+    KinematicParameters(np.radians(123), np.radians(236), 0.105, (0.31, 0.295, 0.30),
+                        np.radians([28, 32, 29]), (0.104, 0.097, 0.102)),
+]
+SWEEP_LEVELS = (0.21, 0.26, 0.31)
+
+
+def test_the_end_of_motion_is_found_after_a_fold_the_trace_stepped_past():
+    # The trace's last interval starts beyond the end-of-motion target: the crossing lies in
+    # an earlier interval.
+    result = simulate_release(SWEEP_ROBOTS[0], 0, (0.245, 0.28))
+    assert result.outcome is ReleaseOutcome.PASSED_FOLD, result.reason
+    assert abs(result.true_peak - singular_reading(SWEEP_ROBOTS[0], 0, (0.245, 0.28))) <= 1e-9
+    assert result.q_true[-1, 0] == pytest.approx(result.true_peak - 1e-3, abs=1e-12)
+
+
+@pytest.mark.parametrize('robot_index', range(len(SWEEP_ROBOTS)))
+def test_a_grid_of_releases_gives_a_result_or_a_simulation_error(robot_index):
+    robot = SWEEP_ROBOTS[robot_index]
+    outcomes = []
+    for released in range(3):
+        for locked in itertools.product(SWEEP_LEVELS, repeat=2):
+            try:
+                result = simulate_release(robot, released, locked, rate_hz=200.0)
+            except SimulationError as error:
+                assert str(error), (released, locked)
+                outcomes.append('error')
+                continue
+            outcomes.append(result.outcome.value)
+            if result.outcome is ReleaseOutcome.PASSED_FOLD:
+                try:
+                    expected = singular_reading(robot, released, locked)
+                except NoSingularityError:
+                    # The physics passes a fold the model does not count as a singular
+                    # reading: its branch leaves the working mode first.
+                    outcomes[-1] = 'outside_working_mode'
+                    continue
+                assert abs(result.true_peak - expected) <= 1e-9, (released, locked)
+                outcomes[-1] = 'compared'
+    # Most of the band is a working release; the rest fails by name, never by a crash.
+    assert outcomes.count('compared') >= len(outcomes) // 2, outcomes
 
 
 def test_commanded_move_is_smooth_and_within_speed():

@@ -585,6 +585,30 @@ def _exact_point(curve, series, sigma, order, target):
     return sigma, curve.project(np.array([sigma]), y[None, :])[0]
 
 
+def _end_of_motion(curve, series, sigma_nodes, sigma_from, target):
+    """
+    Return the first sigma > sigma_from (exact on the curve) where q crosses `target` (m).
+
+    The trace stops at the first node beyond the target, measured from the nodes' own maximum;
+    the exact fold lies a little higher, so the crossing can lie in any interval after the
+    fold, not only the last one: search the series at the nodes from `sigma_from` on.
+    """
+    grid = np.concatenate([[sigma_from], sigma_nodes[sigma_nodes > sigma_from]])
+    offset = series.evaluate(series.q, grid) - target
+    sign = np.sign(offset[0]) if offset[0] != 0.0 else np.sign(offset[1])
+    crossed = np.flatnonzero(np.sign(offset[1:]) != sign)
+    if not crossed.size:
+        raise SimulationError(f'the released joint does not reach {target:.9g} m along the '
+                              f'traced curve (its end of motion)')
+    k = int(crossed[0])
+    if offset[k + 1] == 0.0:
+        guess = float(grid[k + 1])
+    else:
+        guess = series.root(series.q, target, grid[k], grid[k + 1])
+    sigma_stop, _ = _exact_point(curve, series, guess, 0, target)
+    return sigma_stop
+
+
 def _check_release(released, q_locked, start, physics):
     if isinstance(released, bool) or not isinstance(released, (int, np.integer)) \
             or not 0 <= int(released) <= 2:
@@ -655,10 +679,14 @@ def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resol
         true_peak = float(y_fold[3] * curve.scale)
     if q_nodes[-1] > upper or q_nodes[-1] < lower:
         target, stop_kind = (upper if q_nodes[-1] > upper else lower), 'limit'
-    else:
+        sigma_from = 0.0
+    elif true_peak is not None:
         target, stop_kind = true_peak - physics.retract_margin, 'retracted'
-    guess = series.root(series.q, target, sigma_nodes[-2], sigma_nodes[-1])
-    sigma_stop, _ = _exact_point(curve, series, guess, 0, target)
+        sigma_from = sigma_fold
+    else:
+        raise SimulationError('the release curve was traced past its fold, but no fold was '
+                              'found on it')
+    sigma_stop = _end_of_motion(curve, series, sigma_nodes, sigma_from, target)
     if sigma_fold is not None and sigma_fold >= sigma_stop:
         sigma_fold = true_peak = None
 
