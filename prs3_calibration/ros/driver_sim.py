@@ -54,6 +54,7 @@ import numpy as np
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.simulation.plan_run import simulate_plan
+from prs3_calibration.simulation.schedule import Block, samples_per_second, SampleSchedule
 from prs3_calibration.simulation.simulator import (
     encoder_readings, ReleasePhysics, simulate_release)
 from rcl_interfaces.msg import ParameterDescriptor
@@ -274,15 +275,11 @@ class DriverSimNode(Node):
                 s.workers, mp_context=multiprocessing.get_context('spawn'),
                 initializer=_ignore_interrupts)
             self.pool.submit(_warm_up)    # start the worker now, not at the first release
-        self.period_ns = 1e9 / s.rate_hz
         # The simulation clock starts at the node's start (ROS time) and advances by samples.
-        self.epoch_ns = self.get_clock().now().nanoseconds
-        self.sample_count = 0
+        self.schedule = SampleSchedule(s.rate_hz, self.get_clock().now().nanoseconds)
         self.pose = self._first_start()
         self.plan_run = None          # generator of Segments while a plan runs
-        self.pending = []             # _Blocks of samples and events, in publishing order
         self.plan_summary = None
-        self.pacing = None            # (wall seconds, sample count, samples per wall second)
         self.auto_start_at = time.monotonic() + s.start_delay if s.auto_start else None
         qos = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
@@ -337,16 +334,16 @@ class DriverSimNode(Node):
             # waits without publishing (holds would only take CPU from the worker).
             wait_hold=WAIT_HOLD_SEC if s.time_scale > 0.0 else 0.0,
             **{name: getattr(s.physics, name) for name in NODE_PHYSICS})
-        self.plan_summary = {'outcomes': {}, 'first_sample': self.sample_count,
+        self.plan_summary = {'outcomes': {}, 'first_sample': self.schedule.sample_count,
                              'wall_start': time.monotonic()}
         self.get_logger().info(f'plan started: {len(s.plan)} releases from {s.plan_file}')
         self._set_pacing(s.time_scale)
 
     def _set_pacing(self, scale):
         """Pace samples at `scale` simulated seconds per wall second (0: fastest allowed)."""
-        limit = self.settings.max_publish_rate
-        per_second = min(scale * self.settings.rate_hz, limit) if scale > 0.0 else limit
-        self.pacing = (time.monotonic(), self.sample_count, per_second)
+        per_second = samples_per_second(scale, self.settings.rate_hz,
+                                        self.settings.max_publish_rate)
+        self.schedule.set_pacing(per_second, time.monotonic())
 
     def _next_block(self):
         """Queue the next block of samples: a plan segment, or a short idle hold."""
@@ -367,7 +364,7 @@ class DriverSimNode(Node):
         count = max(1, int(round(IDLE_BLOCK_SEC * self.settings.rate_hz)))
         q = encoder_readings(np.tile(self.pose, (count, 1)), self.settings.encoder_resolution,
                              self.settings.encoder_noise_std, self.rng)
-        self.pending.append(_Block(q, np.zeros_like(q)))
+        self.schedule.append(Block(q, np.zeros_like(q)))
 
     def _queue_segment(self, segment):
         """Queue a plan segment's samples and events; return whether it holds samples."""
@@ -379,26 +376,26 @@ class DriverSimNode(Node):
             if not finite:
                 self.get_logger().error(f'dropping a non-finite {segment.kind} (simulator fault)')
                 return False
-            self.pending.append(_Block(segment.q, segment.velocity))
+            self.schedule.append(Block(segment.q, segment.velocity))
             return True
         outcomes = self.plan_summary['outcomes']
         error = segment.error or ('' if finite else 'non-finite samples (simulator fault)')
         if error:
             outcomes['failed'] = outcomes.get('failed', 0) + 1
-            self.pending.append(_Block.event_only(
+            self.schedule.append(Block.event_only(
                 dict(base, event='release_finished', outcome='failed', reason=error)))
             return False
         result = segment.release
-        first = self.sample_count + sum(block.remaining for block in self.pending)
+        first = self.schedule.queued_end()
         release_sample = int(math.ceil(result.release_time * self.settings.rate_hz - 1e-9))
-        origin = self._seconds(first)
+        origin = self.schedule.seconds(first)
         started = dict(base, event='release_started', start=result.start,
-                       stamp=self._seconds(first + release_sample))
+                       stamp=self.schedule.seconds(first + release_sample))
         finished = dict(base, event='release_finished', outcome=result.outcome.value,
                         reason=result.reason, true_peak=result.true_peak,
                         peak_stamp=None if result.peak_time is None
                         else origin + result.peak_time, end_stamp=origin + result.end_time)
-        self.pending.append(_Block(result.q, result.velocity,
+        self.schedule.append(Block(result.q, result.velocity,
                                    [(release_sample, started), (len(result.q), finished)]))
         self.pose = result.q_true[-1].copy()
         outcomes[result.outcome.value] = outcomes.get(result.outcome.value, 0) + 1
@@ -407,13 +404,12 @@ class DriverSimNode(Node):
     def _finish_plan(self, error=''):
         """Queue the plan_complete announcement after the plan's last sample."""
         summary = self.plan_summary
-        simulated = (self.sample_count + sum(block.remaining for block in self.pending)
-                     - summary['first_sample']) / self.settings.rate_hz
+        simulated = (self.schedule.queued_end() - summary['first_sample']) / self.settings.rate_hz
         event = {'event': 'plan_complete', 'count': len(self.settings.plan),
                  'outcomes': summary['outcomes'], 'simulated_sec': simulated}
         if error:
             event['error'] = error
-        self.pending.append(_Block.event_only(event))
+        self.schedule.append(Block.event_only(event))
         self.plan_run = None
 
     def _drop_workers(self):
@@ -424,15 +420,12 @@ class DriverSimNode(Node):
 
     # -- publishing -------------------------------------------------------------------------
 
-    def _seconds(self, sample):
-        """Return the stamp of sample number `sample` in seconds since the epoch."""
-        return (self.epoch_ns + round(sample * self.period_ns)) * 1e-9
-
     def _announce(self, event):
         kind = event['event']
         if kind == 'plan_complete':
             event['wall_sec'] = time.monotonic() - self.plan_summary['wall_start']
-            event['stamp'] = self._seconds(self.sample_count - 1)   # the plan's last sample
+            # The plan's last sample.
+            event['stamp'] = self.schedule.seconds(self.schedule.sample_count - 1)
             self._set_pacing(1.0)      # back to real time while idle
         self.event_publisher.publish(String(data=json.dumps(event)))
         if kind == 'release_started':
@@ -452,52 +445,29 @@ class DriverSimNode(Node):
                 f'{event["simulated_sec"]:.2f} s simulated in {event["wall_sec"]:.2f} s wall '
                 f'({ratio:.1f}x real time){aborted}')
 
-    def _due(self):
-        """Return (samples due now, wall seconds until the next one is due)."""
-        wall0, count0, per_second = self.pacing
-        ahead = (self.sample_count - count0) / per_second + wall0 - time.monotonic()
-        if ahead > 0.0:
-            return 0, ahead
-        return max(1, int(-ahead * per_second)), 0.0
-
     def publish_due(self):
         """Publish up to BURST due samples; return the wall seconds until more are due."""
-        budget, wait = self._due()
-        budget = min(budget, BURST)
-        while budget > 0:
-            if not self.pending:
-                self._next_block()
-                if not self.pending:
-                    return MAX_SPIN_SEC / 2      # waiting for the worker
-                continue
-            block = self.pending[0]
-            while block.events and block.events[0][0] == block.offset:
-                self._announce(block.events.pop(0)[1])
-            if block.offset == len(block.q) and not block.events:
-                self.pending.pop(0)
-                continue
-            stop = min(len(block.q), block.offset + budget,
-                       block.events[0][0] if block.events else len(block.q))
-            self._publish_samples(block, stop)
-            budget -= stop - block.offset
-            block.offset = stop
+        budget, wait = self.schedule.due(time.monotonic())
+        for item in self.schedule.take(min(budget, BURST), self._next_block):
+            if item[0] == 'event':
+                self._announce(item[1])
+            else:
+                self._publish_samples(*item[1:])
+        if self.schedule.starved:
+            return MAX_SPIN_SEC / 2      # waiting for the worker
         return wait
 
-    def _publish_samples(self, block, stop):
-        """Publish the samples of `block` from its offset up to `stop` (finite: checked)."""
+    def _publish_samples(self, q, velocity, first):
+        """Publish samples numbered from `first` (finite: checked when queued)."""
         msg = self.message
         stamp = msg.header.stamp
         publish = self.joint_publisher.publish
-        count = self.sample_count
-        for position, velocity in zip(block.q[block.offset:stop].tolist(),
-                                      block.velocity[block.offset:stop].tolist()):
-            stamp.sec, stamp.nanosec = divmod(
-                self.epoch_ns + round(count * self.period_ns), 1_000_000_000)
+        stamp_ns = self.schedule.stamp_ns
+        for count, (position, speed) in enumerate(zip(q.tolist(), velocity.tolist()), first):
+            stamp.sec, stamp.nanosec = divmod(stamp_ns(count), 1_000_000_000)
             msg.position = position
-            msg.velocity = velocity
+            msg.velocity = speed
             publish(msg)
-            count += 1
-        self.sample_count = count
 
     def step(self, executor):
         """Publish what is due, serve callbacks, and sleep until the next sample is due."""
@@ -519,31 +489,6 @@ def _warm_up():
 def _ignore_interrupts():
     """Let the node, not its workers, handle Ctrl-C (the workers stop when it closes them)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-class _Block:
-    """
-    Samples queued for publishing, with events announced when the stream reaches them.
-
-    `events` is a list of (sample position, event dict), announced before the sample at that
-    position is published (position len(q): after the last sample).
-    """
-
-    def __init__(self, q, velocity, events=()):
-        self.q = q
-        self.velocity = velocity
-        self.events = list(events)
-        self.offset = 0
-
-    @classmethod
-    def event_only(cls, event):
-        """Return a block without samples that only announces `event`."""
-        return cls(np.zeros((0, 3)), np.zeros((0, 3)), [(0, event)])
-
-    @property
-    def remaining(self):
-        """Return the number of samples not yet published."""
-        return len(self.q) - self.offset
 
 
 def main(args=None):
