@@ -38,3 +38,6 @@
     max_gap: 0.05
     # Samples kept for the fit (ring buffer).
     buffer_size: 2048
+    # Stamps that jump back by more than this start a new stream (a restarted driver): the
+    # detector resets and says so, instead of dropping the new stream as out of order.
+    restart_interval: 1.0

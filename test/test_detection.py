@@ -137,7 +137,7 @@ def test_fit_peak_recovers_exact_parabola_vertex_at_any_epoch(degree):
     vertex_time, vertex_value, curvature = 1.7e9 + 0.0123, 0.2712345678, 2.5
     t = 1.7e9 + np.arange(0.0, 0.025, 1e-3)
     y = vertex_value - 0.5 * curvature * (t - vertex_time) ** 2
-    fitted_time, fitted_value, fitted_curvature, rms = fit_peak(t, y, degree)
+    fitted_time, fitted_value, fitted_curvature, rms, _ = fit_peak(t, y, degree)
     # Epoch 1.7e9 s leaves ~2.4e-7 s of stamp resolution: the vertex time is known to that.
     assert abs(fitted_time - vertex_time) < 1e-6
     assert abs(fitted_value - vertex_value) < 1e-12
@@ -426,3 +426,76 @@ def test_reset_forgets_the_stream_but_keeps_counters():
     assert detector.update(0.5, [0.1, 0.2, 0.3]) == []       # earlier stamp accepted after reset
     assert detector.diagnostics['duplicate_stamp'] == 1
     assert detector.diagnostics['out_of_order_stamp'] == 0
+
+
+def test_fit_peak_standard_error_is_the_linear_propagation_of_the_residual_variance():
+    # y = q* - c/2 t^2 + noise: for a quadratic fit the vertex value's variance is known in
+    # closed form at the vertex x* = 0 of a symmetric window: s^2 (V^T V)^-1 [0, 0].
+    rng = np.random.default_rng(3)
+    t = np.linspace(-0.02, 0.02, 41)
+    y = 0.25 - 0.5 * 4.0 * t ** 2 + rng.normal(0.0, 1e-6, t.size)
+    fit = fit_peak(t, y, 2)
+    x = (t - t.mean()) / 0.02
+    vandermonde = np.vander(x, 3, increasing=True)
+    coefficients = np.linalg.lstsq(vandermonde, y, rcond=None)[0]
+    residual = y - vandermonde @ coefficients
+    variance = residual @ residual / (t.size - 3)
+    vertex = -coefficients[1] / (2.0 * coefficients[2])
+    row = vertex ** np.arange(3)
+    expected = math.sqrt(variance * row @ np.linalg.inv(vandermonde.T @ vandermonde) @ row)
+    assert fit.value_std == pytest.approx(expected, rel=1e-9)
+    # An exact fit (as many samples as coefficients) has no residual degree of freedom.
+    exact = 0.25 - 0.5 * 4.0 * t ** 2
+    assert math.isnan(fit_peak(t[18:21], exact[18:21], 2).value_std)
+
+
+# -- restarts and lost releases -----------------------------------------------------------------
+
+def test_a_restarted_stream_with_earlier_stamps_is_a_new_stream():
+    # A driver restart: the new stream's stamps start 5 s before the old one's last stamp.
+    stream = one_release(0, cosine_pulse, 5e-3, 0.1)
+    t, q = stream.sample()
+    detector = SingularityDetector()
+    first = run(detector, t + 10.0, q)
+    second = run(detector, t + 10.0 + t[-1] - 5.0, q)
+    assert len(first) == len(second) == 1, detector.events
+    assert second[0].q[0] == pytest.approx(first[0].q[0], abs=1e-12)
+    assert detector.events['stream_restart'] == 1
+    assert detector.diagnostics['out_of_order_stamp'] == 0
+    # A step back shorter than restart_interval is still an out-of-order sample.
+    assert detector.update(t[-1] + 10.0 + t[-1] - 5.0 - 0.5, q[-1]) == []
+    assert detector.diagnostics['out_of_order_stamp'] == 1
+    assert detector.events['stream_restart'] == 1
+
+
+def test_restart_interval_is_validated():
+    with pytest.raises(ValueError, match='restart_interval must be a finite number > 0'):
+        SingularityDetector(restart_interval=0.0)
+
+
+def test_a_spike_at_the_peak_is_a_lost_release_with_its_reason():
+    stream = one_release(1, cosine_pulse, 5e-3, 0.1)
+    t, q = stream.sample(noise=1e-7, seed=4)
+    peak = int(np.argmax(q[:, 1]))
+    q[peak, 1] += 5e-5
+    detector = SingularityDetector()
+    assert run(detector, t, q) == []
+    assert detector.abandoned_count == 1
+    lost, = detector.abandoned
+    assert lost.released == 1 and lost.peak_passed
+    assert lost.reason.startswith('rejected_')
+    assert detector.events[lost.reason] == 1
+    assert lost.rise == pytest.approx(5e-3 + 5e-5, abs=1e-6)
+    assert 'release of joint 1 gave no reading' in lost.describe()
+
+
+def test_a_spike_on_a_locked_joint_is_a_lost_release_with_its_reason():
+    stream = one_release(2, cosine_pulse, 5e-3, 0.1)
+    t, q = stream.sample()
+    middle = int(np.searchsorted(t, 0.1 + 0.05))
+    q[middle, 0] += 1e-4
+    detector = SingularityDetector()
+    assert run(detector, t, q) == []
+    lost, = detector.abandoned
+    assert lost.released == 2 and lost.reason == 'aborted_locked_joint_moved'
+    assert 'locked joint' in lost.describe()

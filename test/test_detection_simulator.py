@@ -176,3 +176,25 @@ def test_default_detector_rejects_rather_than_errs_when_the_retraction_is_too_sh
         assert abs(reading.q[released] - result.true_peak) <= 0.05e-6
     if not readings:
         assert detector.events['rejected_too_few_samples'] == 1, detector.events
+
+
+@pytest.mark.parametrize('noise_std', [1e-7, 1e-6])
+def test_reported_peak_std_matches_the_monte_carlo_spread(noise_std):
+    # 100 encoder draws over each of two configurations' noiseless motions (fits of 12-14
+    # samples): the ratio of the RMS reported standard error to the actual spread of the peak
+    # is known to ~8 % (the spread's 1/sqrt(2 N), and the residual variance's few degrees of
+    # freedom), so [0.7, 1.4] is a > 3.5 sigma band around the expected 1.
+    for index in (0, 2):
+        result = simulated(index)
+        errors, reported = [], []
+        for seed in range(100):
+            noisy = result.with_encoder(encoder_resolution=1e-7, encoder_noise_std=noise_std,
+                                        seed=7000 + seed)
+            readings, detector = detect(noisy.t, noisy.q)
+            assert len(readings) == 1, detector.events
+            errors.append(readings[0].q[result.released] - result.true_peak)
+            reported.append(readings[0].peak_std)
+        reported = np.array(reported)
+        assert np.all(np.isfinite(reported)) and np.all(reported > 0.0)
+        ratio = np.sqrt(np.mean(reported ** 2)) / np.std(errors)
+        assert 0.7 <= ratio <= 1.4, (index, noise_std, ratio)

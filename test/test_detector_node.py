@@ -137,8 +137,12 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
     for stamp, positions in zip(seconds, q.tolist()):
         pure.extend(reference.update(stamp, positions))
     assert len(pure) == len(releases) == len(received)
-    for msg, expected, release in zip(received, pure, releases):
+    for number, (msg, expected, release) in enumerate(zip(received, pure, releases), 1):
         joint = release.released
+        assert msg.sequence == number
+        assert msg.peak_std == pytest.approx(expected.peak_std, rel=1e-9)
+        # 0.1 um noise and resolution over >= 9 samples: a standard error of 0.02-0.1 um.
+        assert 0.02e-6 < msg.peak_std < 0.1e-6
         assert msg.released_joint == expected.released == joint
         np.testing.assert_allclose(msg.position, expected.q, rtol=0, atol=1e-12)
         # 0.1 um noise: the vertex is good to ~0.06 um; 0.3 um is a 5 sigma bound.
@@ -215,3 +219,35 @@ def test_driver_sim_to_detector_across_processes(ros_node, ros_processes):
         np.testing.assert_allclose(msg.position[locked], event['locked'], rtol=0, atol=0.3e-6)
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         assert abs(stamp - event['peak_stamp']) < 1e-3
+
+
+def test_a_driver_restart_with_earlier_stamps_starts_a_new_stream(ros_node, ros_processes):
+    """The same releases again with stamps 10 s + earlier (a new driver): read, said once."""
+    from prs3_calibration_msgs.msg import SingularReading
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    detector = ros_processes.start('detector', '--ros-args',
+                                   '-p', f'joint_names:={JOINT_NAMES}'.replace("'", ''))
+    publisher = ros_node.create_publisher(
+        JointState, 'joint_states', QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    received = []
+    subscription = ros_node.create_subscription(
+        SingularReading, 'singular_readings', received.append, 100)
+    assert spin_until(ros_node, lambda: publisher.get_subscription_count() >= 1
+                      and subscription.get_publisher_count() >= 1, TIMEOUT_SEC), \
+        ros_processes.report()
+    t, q, releases = simulated_stream()
+    for offset in (10.0, 0.0):       # the second stream starts 10 s + its length earlier
+        for k in range(t.size):
+            publisher.publish(joint_state(*stamp_parts(t[k] + offset), q[k]))
+            if k % 50 == 49:
+                spin_until(ros_node, lambda: False, 0.02)
+    assert spin_until(ros_node, lambda: len(received) >= 2 * len(releases), TIMEOUT_SEC), \
+        ros_processes.report()
+    assert [msg.sequence for msg in received] == list(range(1, 2 * len(releases) + 1))
+    assert ros_processes.stop(detector) == 0, ros_processes.report()
+    log = detector.output()
+    assert log.count('a new stream') == 1, log
+    assert 'stamp earlier than the previous' not in log
+    assert 'stream restarts: 1' in log

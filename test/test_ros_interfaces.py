@@ -72,7 +72,8 @@ def test_message_fields_match_the_ros_contract():
 
     assert SingularReading.get_fields_and_field_types() == {
         'header': 'std_msgs/Header', 'released_joint': 'uint8', 'position': 'double[3]',
-        'fit_rms': 'double', 'samples_used': 'uint32'}
+        'fit_rms': 'double', 'samples_used': 'uint32', 'peak_std': 'double',
+        'sequence': 'uint64'}
     assert list(CalibrationProgress.get_fields_and_field_types()) == [
         'header', 'state', 'readings', 'iteration', 'cost', 'rms_residual', 'message']
     assert Calibrate.Request.get_fields_and_field_types() == {

@@ -49,6 +49,7 @@ arrival time. Positions are metres, in the joint order fixed at construction.
 import collections
 import dataclasses
 import math
+import typing
 
 import numpy as np
 
@@ -65,6 +66,7 @@ INPUT_REJECTION_KINDS = (
 # Outcomes of the detector's state machine, counted in SingularityDetector.events.
 EVENT_KINDS = (
     'stream_gap',
+    'stream_restart',
     'commanded_move',
     'release_started',
     'detected',
@@ -84,6 +86,26 @@ EVENT_KINDS = (
 MAX_RECENTRING = 3
 # Samples the first (locating) parabola fit aims for.
 FIRST_FIT_SAMPLES = 5
+
+# Why a release (one joint rising alone from rest) gave no reading, as a sentence.
+ABANDON_REASONS = {
+    'aborted_locked_joint_moved': 'a locked joint left its lock tolerance (a commanded move, '
+                                  'or a spike on a locked joint)',
+    'aborted_rise_too_small': 'the peak rose less than min_rise above rest',
+    'aborted_stalled': 'no retraction within stall_time of the maximum (stall or limit)',
+    'aborted_timeout': 'no peak within max_release_time',
+    'rejected_history_too_short': 'the buffer no longer held the start of the fit window',
+    'rejected_too_few_samples': 'fewer than min_fit_samples samples within max_fit_drop of '
+                                'the peak',
+    'rejected_no_smooth_retraction': 'the joint fell through max_fit_drop in one sample (a '
+                                     'jump or a spike at the peak)',
+    'rejected_not_a_maximum': 'the fitted polynomial has no maximum in the window',
+    'rejected_vertex_outside_window': 'the fitted maximum lies outside the centred window',
+    'rejected_fit_rms': 'the fit residual RMS exceeds max_fit_rms (a spike or a rough peak)',
+    'stream_gap': 'a gap in the stream longer than max_gap',
+    'stream_restart': 'the stream restarted (stamps jumped back by more than '
+                      'restart_interval)',
+}
 
 _SETTLING = 'settling'
 _REST = 'rest'
@@ -110,6 +132,8 @@ class DetectedReading:
         RMS of the fit residuals of the released joint, metres.
     samples:
         Number of samples used in the final fit.
+    peak_std:
+        Standard error of the fitted peak value, metres (see :func:`fit_peak`).
 
     """
 
@@ -118,6 +142,48 @@ class DetectedReading:
     stamp: float
     fit_rms: float
     samples: int
+    peak_std: float = math.nan
+
+
+@dataclasses.dataclass(frozen=True)
+class AbandonedRelease:
+    """
+    A release that gave no reading: which joint, why, and how far it had gone.
+
+    ``reason`` is a key of :data:`ABANDON_REASONS`; ``stamp`` the sample that ended it
+    (seconds); ``rise`` the released joint's largest rise above rest, metres; ``peak_passed``
+    whether it had already retracted by ``fit_drop`` from a maximum (then it certainly was a
+    release, not the start of a commanded move).
+    """
+
+    released: int
+    reason: str
+    stamp: float
+    rise: float
+    peak_passed: bool
+
+    def describe(self):
+        """Return a one-line account of the lost release."""
+        return (f'release of joint {self.released} gave no reading at stamp {self.stamp:.6f} s '
+                f'(rise {self.rise * 1e3:.3f} mm'
+                + (', past its peak' if self.peak_passed else '')
+                + f'): {ABANDON_REASONS[self.reason]}')
+
+
+class PeakFit(typing.NamedTuple):
+    """
+    A polynomial fit's local maximum (:func:`fit_peak`).
+
+    ``time`` (s) and ``value`` of the vertex, ``curvature`` ``-q''`` there (units of the
+    values per second squared), ``rms`` of the residuals, and ``value_std``: the standard error
+    of ``value`` (units of the values), NaN when the fit has no residual degree of freedom.
+    """
+
+    time: float
+    value: float
+    curvature: float
+    rms: float
+    value_std: float
 
 
 def _require_positive(name, value, unit):
@@ -144,10 +210,15 @@ def fit_peak(t, y, degree):
     ``t`` (seconds) is centred and scaled to [-1, 1] before the least-squares fit, so the
     Vandermonde matrix stays well conditioned whatever the stamps' epoch.
 
-    Returns ``(vertex_time, vertex_value, curvature, rms)`` with curvature ``-q''`` at the
-    vertex in units of ``y`` per second squared, or ``None`` when the fit has no local maximum
-    inside the window (no real root of the derivative in [-1, 1] with negative second
-    derivative).
+    Returns a :class:`PeakFit` ``(time, value, curvature, rms, value_std)`` with curvature
+    ``-q''`` at the vertex in units of ``y`` per second squared, or ``None`` when the fit has no
+    local maximum inside the window (no real root of the derivative in [-1, 1] with negative
+    second derivative).
+
+    ``value_std`` is the standard error of the vertex value from the residuals: the value is
+    ``p(x*)`` with ``p'(x*) = 0``, so to first order it moves with the coefficients only
+    through ``v = (1, x*, x*^2, ...)`` and its variance is ``s^2 v^T (V^T V)^-1 v``, ``V`` the
+    Vandermonde matrix and ``s^2 = RSS / (N - degree - 1)`` the residual variance.
     """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -178,7 +249,18 @@ def fit_peak(t, y, degree):
         return None
     vertex = min(candidates, key=abs)
     curvature = -float(second(vertex)) / half_width**2
-    return centre + vertex * half_width, offset + float(poly(vertex)), curvature, rms
+    dof = len(y) - (degree + 1)
+    if dof > 0:
+        # |R^-T v|^2 = v^T (V^T V)^-1 v with V = QR: no normal matrix is formed.
+        triangular = np.linalg.qr(vandermonde, mode='r')
+        row = vertex ** np.arange(degree + 1)
+        leverage = np.linalg.solve(triangular.T, row)
+        residual_variance = float(residual @ residual) / dof
+        value_std = math.sqrt(residual_variance * float(leverage @ leverage))
+    else:
+        value_std = math.nan
+    return PeakFit(centre + vertex * half_width, offset + float(poly(vertex)), curvature, rms,
+                   value_std)
 
 
 class SingularityDetector:
@@ -234,13 +316,21 @@ class SingularityDetector:
         restarts settling, seconds.
     buffer_size:
         Samples kept for the fit (ring buffer).
+    restart_interval:
+        A stamp earlier than the previous sample by more than this starts a new stream (a
+        restarted driver): the detector resets and counts ``stream_restart``; a smaller step
+        back is dropped as ``out_of_order_stamp``, seconds.
+
+    Each release that gives no reading (an abort or a rejected fit, :data:`ABANDON_REASONS`)
+    is counted in :attr:`events` and recorded in :attr:`abandoned` (the most recent ones)
+    with :attr:`abandoned_count` counting them all.
 
     """
 
     def __init__(self, joint_count=3, lock_tolerance=2e-5, min_rise=1e-3, fit_window=0.2,
                  fit_drop=2e-4, max_fit_drop=5e-4, fit_degree=4, min_fit_samples=9,
                  max_fit_rms=5e-6, rest_time=0.02, stall_time=0.25, max_release_time=20.0,
-                 max_gap=0.05, buffer_size=2048):
+                 max_gap=0.05, buffer_size=2048, restart_interval=1.0):
         self.joint_count = _require_int('joint_count', joint_count, 2)
         self.lock_tolerance = _require_positive('lock_tolerance', lock_tolerance, 'metres')
         self.min_rise = _require_positive('min_rise', min_rise, 'metres')
@@ -260,12 +350,16 @@ class SingularityDetector:
                                                   'seconds')
         self.max_gap = _require_positive('max_gap', max_gap, 'seconds')
         self.buffer_size = _require_int('buffer_size', buffer_size, self.min_fit_samples)
+        self.restart_interval = _require_positive('restart_interval', restart_interval,
+                                                  'seconds')
         if self.min_rise <= self.lock_tolerance:
             raise ValueError(f'min_rise ({self.min_rise} m) must exceed lock_tolerance '
                              f'({self.lock_tolerance} m)')
         self.diagnostics = dict.fromkeys(INPUT_REJECTION_KINDS, 0)
         self.events = dict.fromkeys(EVENT_KINDS, 0)
         self._buffer = collections.deque(maxlen=self.buffer_size)
+        self.abandoned = collections.deque(maxlen=100)
+        self.abandoned_count = 0
         self._last_stamp = None
         self._settle(None, None)
 
@@ -316,13 +410,13 @@ class SingularityDetector:
             if stamp == last:
                 self.diagnostics['duplicate_stamp'] += 1
                 return []
-            if stamp < last:
+            if stamp < last - self.restart_interval:
+                self._new_stream('stream_restart', stamp)
+            elif stamp < last:
                 self.diagnostics['out_of_order_stamp'] += 1
                 return []
-            if stamp - last > self.max_gap:
-                self.events['stream_gap'] += 1
-                self._buffer.clear()
-                self._settle(None, None)
+            elif stamp - last > self.max_gap:
+                self._new_stream('stream_gap', stamp)
         self._last_stamp = stamp
         self._buffer.append((stamp, *q))
         state = self._state
@@ -335,6 +429,24 @@ class SingularityDetector:
         return []
 
     # -- state machine ----------------------------------------------------------------------
+
+    def _new_stream(self, event, stamp):
+        """Forget the samples before a gap or a restart (a release in progress is lost)."""
+        self.events[event] += 1
+        self._record_abandoned(event, stamp)
+        self._buffer.clear()
+        self._settle(None, None)
+
+    def _record_abandoned(self, event, stamp):
+        released = self._released
+        if released is None:
+            return
+        self.abandoned_count += 1
+        self.abandoned.append(AbandonedRelease(
+            released=released, reason=event, stamp=float(stamp),
+            rise=float(self._peak_value - self._reference[released]),
+            peak_passed=(self._state == _CONFIRMING or event.startswith('rejected_')
+                         or event == 'aborted_rise_too_small')))
 
     def _settle(self, stamp, q):
         """Enter settling, with ``q`` (if given) the first sample of a still window."""
@@ -403,6 +515,7 @@ class SingularityDetector:
 
     def _abandon(self, event, stamp, q):
         self.events[event] += 1
+        self._record_abandoned(event, stamp)
         self._settle(stamp, q)
         return []
 
@@ -463,7 +576,7 @@ class SingularityDetector:
         fit = fit_peak(t[first:last + 1], data[first:last + 1, 1 + self._released], 2)
         if fit is None:
             return self._abandon('rejected_not_a_maximum', stamp, q)
-        vertex_time, _, curvature, _ = fit
+        vertex_time, curvature = fit.time, fit.curvature
         sample_interval = float(np.median(np.diff(t[first:last + 1])))
         half_width = max(math.sqrt(2.0 * self.fit_drop / curvature),
                          0.5 * self.min_fit_samples * sample_interval)
@@ -500,7 +613,7 @@ class SingularityDetector:
             fit = fit_peak(t[inside], data[inside, 1 + released], self.fit_degree)
             if fit is None:
                 return self._abandon('rejected_not_a_maximum', stamp, q)
-            vertex_time, vertex_value, _, rms = fit
+            vertex_time, vertex_value, _, rms, value_std = fit
             # Re-centre on the vertex (a symmetric window is what makes the fit unbiased),
             # at most MAX_RECENTRING times; wait for samples when the new window needs them.
             if abs(vertex_time - centre) <= 0.05 * half_width:
@@ -520,7 +633,7 @@ class SingularityDetector:
         reading_q = data[inside, 1:].mean(axis=0)
         reading_q[released] = vertex_value
         reading = DetectedReading(released=released, q=reading_q, stamp=float(vertex_time),
-                                  fit_rms=rms, samples=count)
+                                  fit_rms=rms, samples=count, peak_std=value_std)
         self.events['detected'] += 1
         self._settle(stamp, q)
         return [reading]

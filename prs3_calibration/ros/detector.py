@@ -67,6 +67,9 @@ DETECTOR_PARAMETERS = {
         0.05, float, 'Largest interval between joint-state stamps; a longer gap abandons a '
         'release, seconds (> 0).'),
     'buffer_size': (2048, int, 'Samples kept for the peak fit (>= min_fit_samples).'),
+    'restart_interval': (
+        1.0, float, 'A joint-state stamp earlier than the previous one by more than this '
+        'starts a new stream (a restarted driver): the detector resets, seconds (> 0).'),
 }
 DEFAULT_JOINT_NAMES = ['joint_0', 'joint_1', 'joint_2']
 DEFAULT_OUTPUT_TOPIC = 'singular_readings'
@@ -155,6 +158,8 @@ class DetectorNode(Node):
         self.rejections = dict.fromkeys(MESSAGE_REJECTION_KINDS, 0)
         self._logged_kinds = set()
         self._sample_rejections_seen = 0
+        self._restarts_seen = 0
+        self._abandoned_seen = 0
         self._name_order = None
         self._index = None
         self._origin_sec = None
@@ -248,15 +253,36 @@ class DetectorNode(Node):
             for kind, count in self.detector.diagnostics.items():
                 if count:
                     self._log_once(kind, SAMPLE_REJECTION_TEXT[kind])
+        if self.detector.events['stream_restart'] != self._restarts_seen:
+            self._restarts_seen = self.detector.events['stream_restart']
+            self.get_logger().info(
+                f'joint_states stamps jumped back by more than restart_interval '
+                f'({self.detector.restart_interval:g} s): a new stream (driver restart?), '
+                f'detector reset')
+        if self.detector.abandoned_count != self._abandoned_seen:
+            self._log_abandoned()
         for reading in readings:
             self._publish(reading, msg.header.frame_id)
+
+    def _log_abandoned(self):
+        new = self.detector.abandoned_count - self._abandoned_seen
+        self._abandoned_seen = self.detector.abandoned_count
+        for lost in list(self.detector.abandoned)[-new:]:
+            # A release past its peak is certainly lost; before it, the same pattern is also
+            # the start of a commanded move, which is normal.
+            log = self.get_logger().warning if lost.peak_passed else self.get_logger().info
+            log(lost.describe())
 
     def summary(self):
         """Return a one-line account of the messages seen, rejected and readings published."""
         rejected = {kind: count for kind, count in
                     {**self.rejections, **self.detector.diagnostics}.items() if count}
+        lost = {kind: count for kind, count in self.detector.events.items()
+                if count and kind.startswith(('aborted_', 'rejected_'))}
         return (f'joint_states messages received: {self.messages_received}, rejected: '
-                f'{rejected or "none"}, singular readings published: {self.readings_published}')
+                f'{rejected or "none"}, singular readings published: {self.readings_published}'
+                f', releases without a reading: {lost or "none"}, stream restarts: '
+                f'{self.detector.events["stream_restart"]}')
 
     def _publish(self, reading, frame_id):
         msg = SingularReading()
@@ -266,13 +292,17 @@ class DetectorNode(Node):
         msg.position = [float(value) for value in reading.q]
         msg.fit_rms = float(reading.fit_rms)
         msg.samples_used = int(reading.samples)
+        msg.peak_std = float(reading.peak_std)
+        # Numbered from 1 in publishing order, so that a consumer can see a lost reading.
+        msg.sequence = self.readings_published + 1
         self._publisher.publish(msg)
         self.readings_published += 1
         self.get_logger().info(
             f'singular reading: joint {reading.released} ({self.joint_names[reading.released]}) '
             f'peak {reading.q[reading.released]:.9f} m, locked '
             f'{[round(float(v), 9) for i, v in enumerate(reading.q) if i != reading.released]} '
-            f'm, fit RMS {reading.fit_rms * 1e6:.3f} um over {reading.samples} samples')
+            f'm, fit RMS {reading.fit_rms * 1e6:.3f} um over {reading.samples} samples, peak '
+            f'std {reading.peak_std * 1e6:.3f} um (reading {msg.sequence})')
 
 
 def make_executor(node):
