@@ -4,11 +4,11 @@
 # an invalid value stops the node with exit status 2 and a message naming the parameter.
 /**/driver_sim:
   ros__parameters:
-    # The simulated robot's TRUE kinematic parameters (only this node reads them; empty: the
-    # package's config/simulated_robot.yaml) and the plan of releases (empty: the package's
-    # config/demo_plan.yaml), run in order.
-    robot_file: ''
-    plan_file: ''
+    # The simulated robot's TRUE kinematic parameters (only this node reads them) and the plan
+    # of releases, run in order. Default: the package's config/simulated_robot.yaml and
+    # config/demo_plan.yaml (`ros2 param get /driver_sim plan_file` shows the file used).
+    # robot_file: /path/to/simulated_robot.yaml
+    # plan_file: /path/to/plan.yaml
     # Run the plan once at start-up, start_delay wall seconds after start (time for the
     # detector to subscribe); otherwise call the run_plan service (std_srvs/Trigger).
     auto_start: false

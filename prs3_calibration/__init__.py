@@ -19,23 +19,42 @@ The core (everything but :mod:`prs3_calibration.ros`) is pure numpy/scipy and ne
 rclpy.
 """
 
-from prs3_calibration.core.calibration import (
-    calibrate, CalibrationError, CalibrationResult, HeightReference, load_references, Reading)
-from prs3_calibration.core.kinematics import (
-    Assembly, forward_kinematics, inverse_kinematics, KinematicsError, NoAssemblyError,
-    UnreachablePoseError)
-from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
-from prs3_calibration.core.plan import Plan
-from prs3_calibration.core.planning import (
-    AccuracyPrediction, candidate_configurations, grid_plan, optimal_plan, paper_plan, PoseError,
-    predict_accuracy, validate)
-from prs3_calibration.core.singularity import (
-    Folds, NoSingularityError, singular_reading, singular_reading_bisection,
-    singular_reading_derivatives, solve_folds, trace_release)
-from prs3_calibration.detection.detector import DetectedReading, SingularityDetector
-from prs3_calibration.simulation.plan_run import simulate_plan
-from prs3_calibration.simulation.simulator import (
-    ReleaseOutcome, ReleaseResult, simulate_release, SimulationError)
+# Exported names -> the module that defines them, imported on first use (PEP 562), so
+# that a node importing one subpackage (a detector needs no solver) starts in seconds.
+_EXPORTS = {
+    'prs3_calibration.core.calibration': (
+        'calibrate', 'CalibrationError', 'CalibrationResult', 'HeightReference',
+        'load_references', 'Reading'),
+    'prs3_calibration.core.kinematics': (
+        'Assembly', 'forward_kinematics', 'inverse_kinematics', 'KinematicsError',
+        'NoAssemblyError', 'UnreachablePoseError'),
+    'prs3_calibration.core.model': ('KinematicParameters', 'PARAMETER_NAMES'),
+    'prs3_calibration.core.plan': ('Plan',),
+    'prs3_calibration.core.planning': (
+        'AccuracyPrediction', 'candidate_configurations', 'grid_plan', 'optimal_plan',
+        'paper_plan', 'PoseError', 'predict_accuracy', 'validate'),
+    'prs3_calibration.core.singularity': (
+        'Folds', 'NoSingularityError', 'singular_reading', 'singular_reading_bisection',
+        'singular_reading_derivatives', 'solve_folds', 'trace_release'),
+    'prs3_calibration.detection.detector': ('DetectedReading', 'SingularityDetector'),
+    'prs3_calibration.simulation.plan_run': ('simulate_plan',),
+    'prs3_calibration.simulation.simulator': (
+        'ReleaseOutcome', 'ReleaseResult', 'simulate_release', 'SimulationError'),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+
+
+def __getattr__(name):
+    """Import an exported name from its module on first use."""
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __version__ = '0.1.0'
 

@@ -49,7 +49,7 @@ def pytest_configure(config):
         os.environ.get('AMENT_PREFIX_PATH', ''))
     try:
         domain_id = _session['stack'].enter_context(ros_harness.reserved_domain_id())
-    except ImportError as error:   # an interpreter without ROS: only ROS fixtures fail
+    except ros_harness.NodeProcessError as error:   # no domain coordinator: ROS fixtures fail
         _session['domain_error'] = error
         return
     _session['domain_id'] = domain_id

@@ -20,7 +20,6 @@ peaks); the node's readings must equal what the pure detector finds in the same 
 node only translates messages) and match the true peaks.
 """
 
-import json
 import math
 from pathlib import Path
 import time
@@ -31,7 +30,7 @@ from prs3_calibration.detection.detector import SingularityDetector
 from prs3_calibration.simulation.plan_run import simulate_plan
 from prs3_calibration.simulation.simulator import ReleaseOutcome
 import pytest
-from ros_harness import spin_until
+from ros_harness import spin_until, STARTUP_TIMEOUT_SEC, wait_for_matches
 
 TIMEOUT_SEC = 15.0
 DRIVER_PLAN = Path(__file__).resolve().parent / 'data' / 'driver_sim_plan.yaml'
@@ -90,8 +89,7 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
     received = []
     subscription = ros_node.create_subscription(
         SingularReading, f'{NAMESPACE}/readings', received.append, 100)
-    assert spin_until(ros_node, lambda: publisher.get_subscription_count() >= 1
-                      and subscription.get_publisher_count() >= 1, TIMEOUT_SEC), \
+    assert wait_for_matches(ros_node, [(publisher, 1), (subscription, 1)], STARTUP_TIMEOUT_SEC), \
         ros_processes.report()
 
     t, q, releases = simulated_stream()
@@ -169,7 +167,7 @@ def test_node_finds_each_release_and_matches_the_pure_detector(ros_node, ros_pro
 def test_invalid_parameters_stop_the_node_with_the_parameter_named(ros_processes, arguments,
                                                                    named):
     process = ros_processes.start('detector', '--ros-args', *arguments)
-    deadline = time.monotonic() + TIMEOUT_SEC
+    deadline = time.monotonic() + STARTUP_TIMEOUT_SEC
     while process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert process.poll() == 2, ros_processes.report()
@@ -178,18 +176,21 @@ def test_invalid_parameters_stop_the_node_with_the_parameter_named(ros_processes
 
 def test_driver_sim_to_detector_across_processes(ros_node, ros_processes):
     """The simulated driver and the detector in their own processes: one reading per release."""
+    from prs3_calibration.ros.interface import event_dict, EVENTS_QOS, READINGS_QOS
     from prs3_calibration_msgs.msg import SingularReading
     from std_msgs.msg import String
 
     readings, events = [], []
     reading_subscription = ros_node.create_subscription(
-        SingularReading, 'singular_readings', readings.append, 100)
+        SingularReading, 'singular_readings', readings.append, READINGS_QOS)
+    # Transient local like the driver's publisher: events sent before this subscription has
+    # matched (the first release starts as soon as the detector is heard) still arrive.
     ros_node.create_subscription(
-        String, 'driver_sim/events', lambda msg: events.append(json.loads(msg.data)), 100)
+        String, 'driver_sim/events', lambda msg: events.append(event_dict(msg)), EVENTS_QOS)
     ros_processes.start('detector')
     # The detector must listen before the plan starts, or it misses the first release.
     assert spin_until(ros_node, lambda: ros_node.count_subscribers('joint_states') >= 1
-                      and reading_subscription.get_publisher_count() >= 1, TIMEOUT_SEC), \
+                      and reading_subscription.get_publisher_count() >= 1, STARTUP_TIMEOUT_SEC), \
         ros_processes.report()
     ros_processes.start(
         'driver_sim', '--ros-args', '-p', f'plan_file:={DRIVER_PLAN}', '-p', 'auto_start:=true',
@@ -199,7 +200,9 @@ def test_driver_sim_to_detector_across_processes(ros_node, ros_processes):
 
     def plan_done():
         return any(event['event'] == 'plan_complete' for event in events)
-    assert spin_until(ros_node, plan_done, 60.0), ros_processes.report()
+    # The driver itself waits until its joint_states are matched (min_subscribers) before the
+    # plan starts; its start-up and its simulation worker's take most of this wait.
+    assert spin_until(ros_node, plan_done, 60.0 + STARTUP_TIMEOUT_SEC), ros_processes.report()
     finished = [event for event in events if event['event'] == 'release_finished']
     completed = [event for event in finished if event['outcome'] == 'passed_fold']
     assert len(completed) == len(finished) >= 3, finished

@@ -47,17 +47,15 @@ class Recorder:
     """Collect joint_states samples and driver_sim events of a namespaced node."""
 
     def __init__(self, node, namespace):
-        from prs3_calibration.ros.driver_sim import EVENTS_QOS
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from prs3_calibration.ros.interface import EVENTS_QOS, joint_states_qos
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
         self.names, self.stamps, self.positions, self.velocities = [], [], [], []
         self.arrival = []
         self.events = []
-        deep = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
-                          history=HistoryPolicy.KEEP_LAST)
-        node.create_subscription(JointState, f'{namespace}/joint_states', self._on_state, deep)
+        node.create_subscription(JointState, f'{namespace}/joint_states', self._on_state,
+                                 joint_states_qos())
         node.create_subscription(String, f'{namespace}/driver_sim/events', self._on_event,
                                  EVENTS_QOS)
 

@@ -27,16 +27,21 @@ dataset and starts a new one. Bad readings and bad requests are answered and log
 never dies on input. Names are relative, so namespaces and remapping apply.
 """
 
-import math
 import os
 from pathlib import Path
-import signal
 import sys
 import threading
 import traceback
 
 from prs3_calibration.core.calibration import CalibrationError
 from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.ros.interface import (
+    CALIBRATE_SERVICE, CLEAR_READINGS_SERVICE, parameters_message, PARAMETERS_QOS,
+    PARAMETERS_TOPIC, PROGRESS_QOS, PROGRESS_TOPIC, READINGS_QOS, READINGS_TOPIC)
+from prs3_calibration.ros.parameters import (
+    accept_run_time_changes, declare_parameters, integer, names, number, numbers, one_of,
+    ParameterError, ParameterSpec, text)
+from prs3_calibration.ros.runner import run_node
 from prs3_calibration.service.dataset import (
     checked_reading, DatasetError, DEFAULT_POSITION_LIMITS, ReadingDataset)
 from prs3_calibration.service.paths import config_file
@@ -45,30 +50,18 @@ from prs3_calibration.service.solve import (
 from prs3_calibration_msgs.msg import CalibrationProgress, SingularReading
 from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg
 from prs3_calibration_msgs.srv import Calibrate
-from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
+from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-READINGS_TOPIC = 'singular_readings'
-PROGRESS_TOPIC = 'calibration/progress'
-PARAMETERS_TOPIC = 'calibration/parameters'
-#: Late subscribers to the parameters get the last published set.
-PARAMETERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
-PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-#: Deep enough for a burst of readings (a replayed log) while each is fsync'd.
-READINGS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+#: Accepted values of the `model` parameter.
+MODEL_NAMES = ('12', 'extended', 'auto')
+RUNNING_REFUSAL = ('a calibration is running: parameter change refused; set it again when the '
+                   'calibration has finished (watch calibration/progress)')
 BUSY_MESSAGE = ('a calibration is already running: request refused; call again when it has '
                 'finished (watch calibration/progress)')
-
-
-class ParameterError(ValueError):
-    """A node parameter has a value outside its accepted range."""
 
 
 class _Cancelled(Exception):
@@ -88,6 +81,71 @@ def default_nominal_file():
         return ''
 
 
+def _home_file(name):
+    """Return a default computed at start-up: `name` under $ROS_HOME/prs3_calibration."""
+    return lambda: str(ros_home() / 'prs3_calibration' / name)
+
+
+def _nominal_file(name, value):
+    if not isinstance(value, str):
+        raise ParameterError(f'{name} must be a file path (string), got {value!r}')
+    if not value:
+        raise ParameterError(f'{name} is empty and no installed nominal_robot.yaml was found: '
+                             'set it to a parameter YAML file')
+    return value
+
+
+def _position_limits(name, value):
+    limits = numbers(2)(name, value) if isinstance(value, (list, tuple)) else None
+    if limits is None or not limits[0] < limits[1]:
+        raise ParameterError(f'{name} must be [low, high] metres with low < high, got '
+                             f'{value!r}')
+    return limits
+
+
+def _fixed_names(name, value):
+    value = names(what='parameter names')(name, value)
+    try:
+        return list(checked_fixed(value, name))
+    except ValueError as error:
+        raise ParameterError(str(error)) from None
+
+
+PARAMETERS = (
+    ParameterSpec('nominal_file', default_nominal_file, 'Initial (nominal) parameters, YAML '
+                  'loadable by KinematicParameters.from_yaml (default: the installed '
+                  'config/nominal_robot.yaml).', _nominal_file),
+    ParameterSpec('dataset_file', _home_file('readings.jsonl'), 'JSON Lines file of accepted '
+                  'readings (appended, fsynced, reloaded on start; default: '
+                  '$ROS_HOME/prs3_calibration/readings.jsonl).',
+                  text(nonempty=True, what='a file path')),
+    ParameterSpec('output_file', _home_file('calibrated_robot.yaml'), 'Calibrated parameters '
+                  'YAML written after each successful calibration (empty: none; default: '
+                  '$ROS_HOME/prs3_calibration/calibrated_robot.yaml).',
+                  text(what='a file path (empty: none)')),
+    ParameterSpec('position_limits', list(DEFAULT_POSITION_LIMITS), 'Plausible range '
+                  '[low, high] of every encoder reading, metres; readings outside are '
+                  'rejected.', _position_limits),
+    # Tuned between calibrations: settable with `ros2 param set`, refused while one runs.
+    ParameterSpec('noise_std', 0.0, 'Encoder noise standard deviation, metres (>= 0; 0: '
+                  'unknown, covariance scaled by the fit).', number(0.0, unit='m (0: unknown)'),
+                  runtime=True),
+    ParameterSpec('min_readings', 12, 'Fewest readings a calibration runs on (integer >= 1).',
+                  integer(1), runtime=True),
+    ParameterSpec('max_iterations', DEFAULT_MAX_ITERATIONS, 'LM iterations allowed per '
+                  'calibration (integer >= 1).', integer(1), runtime=True),
+    ParameterSpec('fixed_parameters', [], 'Parameters held at their current values when a '
+                  'request names none (any of alpha beta r_p l1 l2 l3 gamma1 gamma2 gamma3 d01 '
+                  'd02 d03).', _fixed_names, runtime=True,
+                  static_type=Parameter.Type.STRING_ARRAY),
+    ParameterSpec('reference_file', '', 'YAML of absolute references (priors: d01 homing; '
+                  'heights: platform heights); empty: none.',
+                  text(what='a file path (empty: none)'), runtime=True),
+    ParameterSpec('model', '12', "Kinematic model fitted: '12' (the 12-parameter model), "
+                  "'extended' or 'auto'.", one_of(*MODEL_NAMES), runtime=True),
+)
+
+
 def reading_cost(count, rms):
     """
     Return the cost 0.5 sum(r^2) (m^2) of `count` reading residuals of RMS `rms` (m).
@@ -96,14 +154,6 @@ def reading_cost(count, rms):
     and includes priors and references.
     """
     return 0.5 * count * rms * rms
-
-
-def parameters_message(params):
-    """Return a KinematicParameters message for a 12-vector or KinematicParameters."""
-    v = params.as_vector() if isinstance(params, KinematicParameters) else params
-    v = [float(x) for x in v]
-    return KinematicParametersMsg(alpha=v[0], beta=v[1], r_p=v[2], l=v[3:6], gamma=v[6:9],
-                                  d0=v[9:12])
 
 
 class CalibratorNode(Node):
@@ -140,9 +190,11 @@ class CalibratorNode(Node):
             SingularReading, READINGS_TOPIC, self._on_reading, READINGS_QOS,
             callback_group=collect_group)
         self._calibrate_service = self.create_service(
-            Calibrate, 'calibrate', self._on_calibrate, callback_group=ReentrantCallbackGroup())
+            Calibrate, CALIBRATE_SERVICE, self._on_calibrate,
+            callback_group=ReentrantCallbackGroup())
         self._clear_service = self.create_service(
-            Trigger, 'clear_readings', self._on_clear, callback_group=collect_group)
+            Trigger, CLEAR_READINGS_SERVICE, self._on_clear, callback_group=collect_group)
+        accept_run_time_changes(self, PARAMETERS, self._on_set_parameters)
         self.get_logger().info(
             f'collecting singular readings on {self._readings_sub.topic_name} into '
             f'{self.dataset_file} ({len(self.dataset)} loaded); initial parameters from '
@@ -152,91 +204,49 @@ class CalibratorNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare(self, name, default, description):
-        # Dynamic typing lets a wrongly typed override through to a clear check below.
-        descriptor = ParameterDescriptor(description=description, read_only=True,
-                                         dynamic_typing=True)
-        return self.declare_parameter(name, default, descriptor).value
-
-    def _string(self, name, default, description):
-        value = self._declare(name, default, description)
-        if not isinstance(value, str):
-            raise ParameterError(f'{name} must be a string, got {value!r}')
-        return value
-
-    def _number(self, name, default, description):
-        value = self._declare(name, default, description)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f'{name} must be a number, got {value!r}')
-        return value
-
-    def _integer(self, name, default, description, minimum=1):
-        value = self._number(name, default, description)
-        if not (math.isfinite(value) and value == int(value) and value >= minimum):
-            raise ParameterError(f'{name} must be an integer >= {minimum}, got {value!r}')
-        return int(value)
-
     def _read_parameters(self):
-        home = ros_home() / 'prs3_calibration'
-        self.nominal_file = self._string(
-            'nominal_file', default_nominal_file(),
-            'Initial (nominal) parameters, YAML loadable by KinematicParameters.from_yaml.')
-        self.dataset_file = self._string(
-            'dataset_file', str(home / 'readings.jsonl'),
-            'JSON Lines file of accepted readings (appended, fsynced, reloaded on start).')
-        self.output_file = self._string(
-            'output_file', str(home / 'calibrated_robot.yaml'),
-            'Calibrated parameters YAML written after each successful calibration '
-            '(empty: none).')
-        noise_std = self._number(
-            'noise_std', 0.0, 'Encoder noise standard deviation, metres (>= 0; 0: unknown, '
-                              'covariance scaled by the fit).')
-        self.min_readings = self._integer(
-            'min_readings', 12, 'Fewest readings a calibration runs on (integer >= 1).')
-        max_iterations = self._integer(
-            'max_iterations', DEFAULT_MAX_ITERATIONS,
-            'LM iterations allowed per calibration (integer >= 1).')
-        fixed = self._declare(
-            'fixed_parameters', [], 'Parameters held at their current values when a request '
-                                    'names none (alpha beta r_p l1 l2 l3 gamma1 gamma2 gamma3 '
-                                    'd01 d02 d03).')
-        reference_file = self._string(
-            'reference_file', '', 'YAML of absolute references (priors: d01 homing; '
-                                  'heights: platform heights); empty: none.')
-        limits = self._declare(
-            'position_limits', list(DEFAULT_POSITION_LIMITS),
-            'Plausible range [low, high] of every encoder reading, metres; readings outside '
-            'are rejected.')
-        if not self.nominal_file:
-            raise ParameterError('nominal_file is empty and no installed nominal_robot.yaml '
-                                 'was found: set it to a parameter YAML file')
-        if not self.dataset_file:
-            raise ParameterError('dataset_file must be a file path, got an empty string')
-        if not (math.isfinite(noise_std) and noise_std >= 0.0):
-            raise ParameterError(f'noise_std must be >= 0 m (0: unknown), got {noise_std!r}')
-        try:
-            limits = [float(v) for v in limits]
-        except (TypeError, ValueError):
-            limits = []
-        if len(limits) != 2 or not limits[0] < limits[1]:
-            raise ParameterError(f'position_limits must be [low, high] metres with low < high, '
-                                 f'got {self.get_parameter("position_limits").value!r}')
-        self.position_limits = tuple(limits)
-        fixed = [] if fixed is None else fixed   # `fixed_parameters: []` in a params file
-        if not isinstance(fixed, (list, tuple)):
-            raise ParameterError(f'fixed_parameters must be a list of names, got {fixed!r}')
-        try:
-            fixed = checked_fixed(fixed, 'fixed_parameters')
-        except ValueError as error:
-            raise ParameterError(str(error)) from None
-        try:
-            self.settings = solve_settings(fixed, reference_file, noise_std, max_iterations)
-        except ValueError as error:
-            raise ParameterError(f'reference_file: {error}') from None
+        values = declare_parameters(self, PARAMETERS)
+        self.nominal_file = values['nominal_file']
+        self.dataset_file = values['dataset_file']
+        self.output_file = values['output_file']
+        self.position_limits = tuple(values['position_limits'])
+        self._tunable = {spec.name: values[spec.name] for spec in PARAMETERS if spec.runtime}
+        self._apply_tunable(self._tunable)
         for name, path in (('dataset_file', self.dataset_file),
                            ('output_file', self.output_file)):
             if path:
                 self._check_writable(name, Path(path))
+
+    def _apply_tunable(self, values):
+        """Check the run-time parameters together and make them current (or raise)."""
+        try:
+            fixed = checked_fixed(values['fixed_parameters'], 'fixed_parameters')
+        except ValueError as error:
+            raise ParameterError(str(error)) from None
+        try:
+            settings = solve_settings(fixed, values['reference_file'], values['noise_std'],
+                                      values['max_iterations'])
+        except ValueError as error:
+            raise ParameterError(f'reference_file: {error}') from None
+        self.settings = settings
+        self.min_readings = values['min_readings']
+        self.model = values['model']
+        self._tunable = dict(values)
+
+    def _on_set_parameters(self, changes):
+        """Apply `ros2 param set` changes of run-time parameters (checked by their specs)."""
+        # Holding the solve lock: a calibration cannot start half-way through the change.
+        if not self._solve_lock.acquire(blocking=False):
+            raise ParameterError(RUNNING_REFUSAL)
+        try:
+            self._apply_tunable({**self._tunable, **changes})
+        finally:
+            self._solve_lock.release()
+        self.get_logger().info(
+            'parameters set: ' + ', '.join(f'{name} = {value!r}' for name, value
+                                           in changes.items())
+            + f'; now {self.settings.describe()}; at least {self.min_readings} readings; '
+            f'model {self.model}')
 
     @staticmethod
     def _check_writable(name, path):
@@ -424,6 +434,10 @@ class CalibratorNode(Node):
         self.publish_progress(CalibrationProgress.RUNNING, iteration, cost, rms,
                               readings=self._running_readings)
 
+    def close(self):
+        """Cancel a running calibration (at its next iteration): the node is stopping."""
+        self.stopping.set()
+
     def summary(self):
         """Return a one-line account of the readings stored, rejected and calibrations run."""
         return (f'readings stored: {len(self.dataset)}, rejected: {self.rejected}, duplicates '
@@ -432,33 +446,9 @@ class CalibratorNode(Node):
 
 def main(args=None):
     """Run the calibrator node until SIGINT or SIGTERM; return the exit status."""
-    # Own signal handlers: the loop ends with the context still valid, so a running
-    # calibration is cancelled and the summary logged before shutdown.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    try:
-        node = CalibratorNode()
-    except ParameterError as error:
-        print(f'calibrator: invalid parameter: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
     # Threads: one for a running calibration, others for readings, refusals and clear.
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=0.2)
-    except ExternalShutdownException:
-        pass
-    finally:
-        node.stopping.set()
-        node.get_logger().info(node.summary())
-        executor.shutdown(timeout_sec=10.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('calibrator', CalibratorNode, lambda _: MultiThreadedExecutor(num_threads=4),
+                    args)
 
 
 if __name__ == '__main__':

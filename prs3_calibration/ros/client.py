@@ -19,26 +19,20 @@ The ROS side of ``prs3-calib``: call ``calibrate``, echo ``calibration/progress`
 spun in the caller's thread; the command line and the demo use it without ros2cli.
 """
 
-import json
 import time
 
+from prs3_calibration.ros.interface import (  # noqa: F401 (parameters_vector: for callers)
+    CALIBRATE_SERVICE, event_dict, EVENTS_QOS, EVENTS_TOPIC, FINISHED_STATES,
+    PARAMETERS_QOS, PARAMETERS_TOPIC, parameters_vector, PROGRESS_QOS, PROGRESS_TOPIC,
+    STATE_NAMES)
 from prs3_calibration_msgs.msg import CalibrationProgress, KinematicParameters
 from prs3_calibration_msgs.srv import Calibrate
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-
-PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-PARAMETERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STATE_NAMES = {CalibrationProgress.IDLE: 'IDLE', CalibrationProgress.COLLECTING: 'COLLECTING',
-               CalibrationProgress.RUNNING: 'RUNNING', CalibrationProgress.SUCCEEDED: 'SUCCEEDED',
-               CalibrationProgress.FAILED: 'FAILED'}
-FINISHED_STATES = (CalibrationProgress.SUCCEEDED, CalibrationProgress.FAILED)
 
 
 class ServiceUnavailable(RuntimeError):
@@ -56,9 +50,11 @@ def format_progress(msg):
     return line
 
 
-def parameters_vector(msg):
-    """Return the 12-vector (DESIGN order, SI) of a KinematicParameters message."""
-    return [msg.alpha, msg.beta, msg.r_p, *msg.l, *msg.gamma, *msg.d0]
+def matched_count(endpoint):
+    """Return how many peers a publisher (subscriptions) or a subscription (publishers) has."""
+    if hasattr(endpoint, 'get_subscription_count'):
+        return endpoint.get_subscription_count()
+    return endpoint.get_publisher_count()
 
 
 class RosSession:
@@ -109,18 +105,33 @@ class RosSession:
     def subscribe_progress(self, callback):
         """Call `callback(msg)` for every CalibrationProgress on ``calibration/progress``."""
         return self.node.create_subscription(
-            CalibrationProgress, 'calibration/progress', callback, PROGRESS_QOS)
+            CalibrationProgress, PROGRESS_TOPIC, callback, PROGRESS_QOS)
 
     def subscribe_parameters(self, callback):
         """Call `callback(msg)` for published parameters (transient local: the last one too)."""
         return self.node.create_subscription(
-            KinematicParameters, 'calibration/parameters', callback, PARAMETERS_QOS)
+            KinematicParameters, PARAMETERS_TOPIC, callback, PARAMETERS_QOS)
 
-    def subscribe_events(self, topic, callback):
-        """Call `callback(dict)` for every JSON event (std_msgs/String) on `topic`."""
+    def subscribe_events(self, callback, topic=EVENTS_TOPIC):
+        """
+        Call `callback(dict)` for every driver_sim event (JSON std_msgs/String) on `topic`.
+
+        Transient local like the publisher: events published before this subscription matched
+        (the first release of a plan that started at once) still arrive.
+        """
         return self.node.create_subscription(
-            String, topic, lambda msg: callback(json.loads(msg.data)),
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+            String, topic, lambda msg: callback(event_dict(msg)), EVENTS_QOS)
+
+    def wait_for_matches(self, endpoints, timeout_sec):
+        """
+        Spin until each (publisher or subscription, count) in `endpoints` has `count` matches.
+
+        Return whether they all matched within `timeout_sec` s. A graph listing
+        (count_subscribers) is not enough: it shows an endpoint before it has matched this
+        one, and what is published until then to a volatile reader is lost.
+        """
+        return self.spin_until(lambda: all(matched_count(endpoint) >= count
+                                           for endpoint, count in endpoints), timeout_sec)
 
     def client(self, srv_type, name, wait_sec):
         """Return a client of service `name` once it is available, else raise."""
@@ -144,7 +155,7 @@ class RosSession:
 
     def calibrate(self, fixed=(), wait_sec=10.0, timeout_sec=None):
         """Call ``calibrate`` holding `fixed` (names; empty: the node's default)."""
-        client = self.client(Calibrate, 'calibrate', wait_sec)
+        client = self.client(Calibrate, CALIBRATE_SERVICE, wait_sec)
         request = Calibrate.Request(fixed_parameters=list(fixed))
         return self.call(client, request, timeout_sec)
 

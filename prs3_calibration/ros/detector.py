@@ -22,55 +22,53 @@ seconds, feeds the detector and publishes each reading on ``output_topic`` (defa
 counted and logged once per kind; the node never dies on input.
 """
 
-import math
 import sys
 
-from builtin_interfaces.msg import Time
 from prs3_calibration.detection.detector import SingularityDetector
+from prs3_calibration.ros.interface import (
+    DEFAULT_JOINT_NAMES, JOINT_STATES_DEPTH, joint_states_qos, JOINT_STATES_TOPIC, READINGS_QOS,
+    READINGS_TOPIC, stamp_message)
+from prs3_calibration.ros.parameters import (
+    declare_parameters, integer, number, one_of, ParameterError, ParameterSpec)
+from prs3_calibration.ros.runner import run_node
 from prs3_calibration_msgs.msg import SingularReading
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.parameter import Parameter
 from rclpy.validate_topic_name import validate_topic_name
 from sensor_msgs.msg import JointState
 
-# Detector settings exposed as parameters: name -> (default, type, description).
-DETECTOR_PARAMETERS = {
-    'lock_tolerance': (
-        2e-5, float, 'Largest deviation of a locked joint from its rest value, metres (> 0; '
-        'well above the encoder noise).'),
-    'min_rise': (
-        1e-3, float, 'Smallest rise of the released joint from rest to its peak, metres '
-        '(> lock_tolerance).'),
-    'fit_window': (0.2, float, 'Largest full width of the peak-fit window, seconds (> 0).'),
-    'fit_drop': (
-        2e-4, float, 'Height below the peak that bounds the fit window, metres (> 0). A '
-        'release must retract at least this far before it is reported.'),
-    'max_fit_drop': (
-        5e-4, float, 'Height below the peak the fit window never extends beyond, metres '
-        '(>= fit_drop; below the retraction the driver allows before it stops the joint).'),
-    'fit_degree': (4, int, 'Degree of the polynomial fitted around the peak (2 to 4).'),
-    'min_fit_samples': (9, int, 'Fewest samples in the peak fit (>= fit_degree + 2).'),
-    'max_fit_rms': (5e-6, float, 'Largest accepted RMS of the fit residuals, metres (> 0).'),
-    'rest_time': (
-        0.02, float, 'Time all joints must stay within lock_tolerance / 2 of one value before '
-        'a release counts, seconds (> 0).'),
-    'stall_time': (
-        0.25, float, 'A release with no new maximum and no retraction for this long is '
-        'abandoned (stall or limit), seconds (> 0).'),
-    'max_release_time': (
-        20.0, float, 'Longest time from release start to a reported peak, seconds (> 0; '
-        'heavily damped releases take seconds).'),
-    'max_gap': (
-        0.05, float, 'Largest interval between joint-state stamps; a longer gap abandons a '
-        'release, seconds (> 0).'),
-    'buffer_size': (2048, int, 'Samples kept for the peak fit (>= min_fit_samples).'),
-}
-DEFAULT_JOINT_NAMES = ['joint_0', 'joint_1', 'joint_2']
-DEFAULT_OUTPUT_TOPIC = 'singular_readings'
-INPUT_TOPIC = 'joint_states'
+# Detector settings exposed as parameters (SingularityDetector checks how they relate).
+DETECTOR_PARAMETERS = (
+    ParameterSpec('lock_tolerance', 2e-5, 'Largest deviation of a locked joint from its rest '
+                  'value, metres (> 0; well above the encoder noise).', number()),
+    ParameterSpec('min_rise', 1e-3, 'Smallest rise of the released joint from rest to its peak, '
+                  'metres (> lock_tolerance).', number()),
+    ParameterSpec('fit_window', 0.2, 'Largest full width of the peak-fit window, seconds (> 0).',
+                  number()),
+    ParameterSpec('fit_drop', 2e-4, 'Height below the peak that bounds the fit window, metres '
+                  '(> 0). A release must retract at least this far before it is reported.',
+                  number()),
+    ParameterSpec('max_fit_drop', 5e-4, 'Height below the peak the fit window never extends '
+                  'beyond, metres (>= fit_drop; below the retraction the driver allows before '
+                  'it stops the joint).', number()),
+    ParameterSpec('fit_degree', 4, 'Degree of the polynomial fitted around the peak (2 to 4).',
+                  integer()),
+    ParameterSpec('min_fit_samples', 9, 'Fewest samples in the peak fit (>= fit_degree + 2).',
+                  integer()),
+    ParameterSpec('max_fit_rms', 5e-6, 'Largest accepted RMS of the fit residuals, metres (> 0).',
+                  number()),
+    ParameterSpec('rest_time', 0.02, 'Time all joints must stay within lock_tolerance / 2 of one '
+                  'value before a release counts, seconds (> 0).', number()),
+    ParameterSpec('stall_time', 0.25, 'A release with no new maximum and no retraction for this '
+                  'long is abandoned (stall or limit), seconds (> 0).', number()),
+    ParameterSpec('max_release_time', 20.0, 'Longest time from release start to a reported peak, '
+                  'seconds (> 0; heavily damped releases take seconds).', number()),
+    ParameterSpec('max_gap', 0.05, 'Largest interval between joint-state stamps; a longer gap '
+                  'abandons a release, seconds (> 0).', number()),
+    ParameterSpec('buffer_size', 2048, 'Samples kept for the peak fit (>= min_fit_samples).',
+                  integer()),
+)
 EXECUTOR_KINDS = ('single_threaded', 'events')
 
 # Message-level rejections (before the detector sees a sample), logged once per kind.
@@ -90,23 +88,21 @@ SAMPLE_REJECTION_TEXT = {
 }
 
 
-class ParameterError(ValueError):
-    """A node parameter has a value outside its accepted range."""
-
-
-def validated_joint_names(names):
-    """Return ``names`` as a list of three distinct non-empty strings, else raise."""
+def validated_joint_names(name, names):
+    """Return `names` as a list of three distinct non-empty strings, else raise."""
     names = list(names)
-    if len(names) != 3 or not all(isinstance(name, str) and name for name in names):
-        raise ParameterError(f'joint_names must be 3 non-empty names (joints 0, 1, 2), got '
+    if len(names) != 3 or not all(isinstance(n, str) and n for n in names):
+        raise ParameterError(f'{name} must be 3 non-empty names (joints 0, 1, 2), got '
                              f'{names!r}')
     if len(set(names)) != 3:
-        raise ParameterError(f'joint_names must be distinct, got {names!r}')
+        raise ParameterError(f'{name} must be distinct, got {names!r}')
     return names
 
 
 def validated_topic(name, value):
-    """Return ``value`` if it is a valid ROS topic name, else raise naming ``name``."""
+    """Return `value` if it is a valid ROS topic name, else raise naming `name`."""
+    if not isinstance(value, str):
+        raise ParameterError(f'{name} must be a topic name (string), got {value!r}')
     try:
         validate_topic_name(value)
     except Exception as error:     # rclpy raises its own InvalidTopicNameException
@@ -114,13 +110,24 @@ def validated_topic(name, value):
     return value
 
 
-def split_stamp(origin_sec, seconds):
-    """Return a builtin_interfaces/Time for ``origin_sec + seconds`` (seconds)."""
-    whole = math.floor(seconds)
-    nanosec = int(round((seconds - whole) * 1e9))
-    if nanosec >= 1_000_000_000:
-        whole, nanosec = whole + 1, nanosec - 1_000_000_000
-    return Time(sec=int(origin_sec + whole), nanosec=nanosec)
+NODE_PARAMETERS = (
+    ParameterSpec('joint_names', list(DEFAULT_JOINT_NAMES), 'Names of joints 0, 1, 2 in '
+                  'JointState messages (3 distinct names, any order in the message; other '
+                  'joints are ignored).', validated_joint_names,
+                  static_type=Parameter.Type.STRING_ARRAY),
+    ParameterSpec('output_topic', READINGS_TOPIC, 'Topic for '
+                  'prs3_calibration_msgs/SingularReading (relative by default).',
+                  validated_topic, static_type=Parameter.Type.STRING),
+    ParameterSpec('executor', 'single_threaded', "Executor: 'single_threaded' (rclpy's "
+                  "default) or 'events' (rclpy's experimental events executor, ~4x less CPU "
+                  'per message; for streams well above 1 kHz).', one_of(*EXECUTOR_KINDS),
+                  static_type=Parameter.Type.STRING),
+    ParameterSpec('queue_depth', JOINT_STATES_DEPTH, 'Depth of the reliable joint_states '
+                  'subscription queue (integer >= 1).', integer(1),
+                  static_type=Parameter.Type.INTEGER),
+)
+#: Every parameter of the node, in declaration order.
+PARAMETERS = NODE_PARAMETERS + DETECTOR_PARAMETERS
 
 
 class DetectorNode(Node):
@@ -128,26 +135,12 @@ class DetectorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('detector', **kwargs)
-        settings = self._declare_settings()
-        self.joint_names = validated_joint_names(self._declare(
-            'joint_names', DEFAULT_JOINT_NAMES, ParameterType.PARAMETER_STRING_ARRAY,
-            'Names of joints 0, 1, 2 in JointState messages (any order in the message; '
-            'other joints are ignored).'))
-        output_topic = validated_topic('output_topic', self._declare(
-            'output_topic', DEFAULT_OUTPUT_TOPIC, ParameterType.PARAMETER_STRING,
-            'Topic for prs3_calibration_msgs/SingularReading (relative by default).'))
-        self.executor_kind = self._declare(
-            'executor', 'single_threaded', ParameterType.PARAMETER_STRING,
-            "Executor: 'single_threaded' (rclpy's default) or 'events' (rclpy's experimental "
-            'events executor, ~4x less CPU per message; for streams well above 1 kHz).')
-        if self.executor_kind not in EXECUTOR_KINDS:
-            raise ParameterError(f'executor must be one of {EXECUTOR_KINDS}, got '
-                                 f'{self.executor_kind!r}')
-        queue_depth = self._declare(
-            'queue_depth', 20000, ParameterType.PARAMETER_INTEGER,
-            'Depth of the reliable joint_states subscription queue (>= 1).')
-        if isinstance(queue_depth, bool) or not isinstance(queue_depth, int) or queue_depth < 1:
-            raise ParameterError(f'queue_depth must be an integer >= 1, got {queue_depth!r}')
+        values = declare_parameters(self, PARAMETERS)
+        settings = {spec.name: values[spec.name] for spec in DETECTOR_PARAMETERS}
+        self.joint_names = values['joint_names']
+        output_topic = values['output_topic']
+        self.executor_kind = values['executor']
+        queue_depth = values['queue_depth']
         try:
             self.detector = SingularityDetector(joint_count=3, **settings)
         except ValueError as error:
@@ -160,36 +153,15 @@ class DetectorNode(Node):
         self._origin_sec = None
         self.readings_published = 0
         self.messages_received = 0
-        self._publisher = self.create_publisher(SingularReading, output_topic, 100)
+        self._publisher = self.create_publisher(SingularReading, output_topic, READINGS_QOS)
         self._subscription = self.create_subscription(
-            JointState, INPUT_TOPIC, self._on_joint_state,
-            QoSProfile(depth=queue_depth, reliability=ReliabilityPolicy.RELIABLE))
+            JointState, JOINT_STATES_TOPIC, self._on_joint_state, joint_states_qos(queue_depth))
         self.get_logger().info(
             f'detecting singular readings of joints {self.joint_names} on '
             f'{self._subscription.topic_name} -> {self._publisher.topic_name} '
             f'(lock tolerance {self.detector.lock_tolerance} m, minimum rise '
             f'{self.detector.min_rise} m, fit drop {self.detector.fit_drop} m, fit window '
             f'<= {self.detector.fit_window} s, degree {self.detector.fit_degree})')
-
-    # -- parameters -------------------------------------------------------------------------
-
-    def _declare(self, name, default, parameter_type, description, dynamic=False):
-        descriptor = ParameterDescriptor(
-            description=description, read_only=True, dynamic_typing=dynamic,
-            type=ParameterType.PARAMETER_NOT_SET if dynamic else parameter_type)
-        return self.declare_parameter(name, default, descriptor).value
-
-    def _declare_settings(self):
-        settings = {}
-        for name, (default, kind, description) in DETECTOR_PARAMETERS.items():
-            # Dynamic typing lets `-p fit_drop:=1` (an integer) through to a clear check here.
-            value = self._declare(name, default, None, description, dynamic=True)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f'{name} must be a number, got {value!r}')
-            if kind is int and value != int(value):
-                raise ParameterError(f'{name} must be an integer, got {value!r}')
-            settings[name] = kind(value)
-        return settings
 
     # -- input ------------------------------------------------------------------------------
 
@@ -260,7 +232,7 @@ class DetectorNode(Node):
 
     def _publish(self, reading, frame_id):
         msg = SingularReading()
-        msg.header.stamp = split_stamp(self._origin_sec, reading.stamp)
+        msg.header.stamp = stamp_message(self._origin_sec, reading.stamp)
         msg.header.frame_id = frame_id
         msg.released_joint = reading.released
         msg.position = [float(value) for value in reading.q]
@@ -286,37 +258,8 @@ def make_executor(node):
 
 
 def main(args=None):
-    """Run the detector node until shutdown (SIGINT or SIGTERM); return the exit status."""
-    rclpy.init(args=args)
-    node = executor = None
-    try:
-        node = DetectorNode()
-        executor = make_executor(node)
-        executor.add_node(node)
-        # spin_once in a loop (not spin()) so that SIGTERM's shutdown ends the loop promptly.
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)
-    except ParameterError as error:
-        print(f'detector: invalid parameter: {error}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # Otherwise a signal during start-up invalidated the context: a clean stop.
-    finally:
-        if node is not None:
-            if rclpy.ok():
-                node.get_logger().info(node.summary())
-            else:   # after a signal the context is gone and the logger cannot reach /rosout
-                print(f'[{node.get_fully_qualified_name()}] {node.summary()}', flush=True)
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the detector node until SIGINT or SIGTERM; return the exit status."""
+    return run_node('detector', DetectorNode, make_executor, args)
 
 
 if __name__ == '__main__':

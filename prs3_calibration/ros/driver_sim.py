@@ -33,16 +33,16 @@ wall seconds, and once ``min_subscribers`` subscriptions to ``joint_states`` are
 the ``run_plan`` service (std_srvs/Trigger). Each release and its outcome
 are logged and announced as JSON on ``driver_sim/events`` (std_msgs/String), when the stream
 reaches them (transient local, so late subscribers get the last 1000: subscribe with
-:data:`EVENTS_QOS`): ``release_started``, ``release_finished`` (outcome ``passed_fold``,
-``stalled``, ``hit_limit`` or ``failed``; ``true_peak`` is the simulation's ground truth, for
-tests and diagnostics only) and ``plan_complete``. All names are relative, so namespaces and
-remapping apply. Invalid parameters end the node at start-up with exit status 2 and a message
-naming the parameter.
+:data:`~prs3_calibration.ros.interface.EVENTS_QOS`): ``release_started``,
+``release_finished`` (outcome ``passed_fold``, ``stalled``, ``hit_limit`` or ``failed``;
+``true_peak`` is the simulation's ground truth, for tests and diagnostics only) and
+``plan_complete``. All names are relative, so namespaces and remapping apply. Invalid
+parameters end the node at start-up with exit status 2 and a message naming the parameter;
+``plan_file`` and ``robot_file`` show the files actually used (``ros2 param get``).
 """
 
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-import json
 import math
 import multiprocessing
 from pathlib import Path
@@ -53,34 +53,26 @@ import time
 import numpy as np
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.ros.interface import (
+    DEFAULT_JOINT_NAMES, event_message, EVENTS_QOS, EVENTS_TOPIC, joint_states_qos,
+    JOINT_STATES_TOPIC, RUN_PLAN_SERVICE)
+from prs3_calibration.ros.parameters import (
+    boolean, declare_parameters, integer, names, number, ParameterError, ParameterSpec)
+from prs3_calibration.ros.runner import run_node
 from prs3_calibration.simulation.plan_run import simulate_plan
 from prs3_calibration.simulation.simulator import (
     encoder_readings, ReleasePhysics, simulate_release)
-from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-JOINT_STATES_TOPIC = 'joint_states'
-EVENTS_TOPIC = 'driver_sim/events'
-RUN_PLAN_SERVICE = 'run_plan'
-DEFAULT_JOINT_NAMES = ['joint_0', 'joint_1', 'joint_2']
 #: Samples published per burst before the node serves its service and events.
 BURST = 100
-#: Depth of the reliable joint_states history: 10 s of stream at 2 kHz (the demo's time scale 2)
-#: so a subscriber starved of CPU for seconds still receives every sample.
-QUEUE_DEPTH = 20000
 #: Length of the blocks of still samples published while idle, seconds.
 IDLE_BLOCK_SEC = 0.05
 #: Longest sleep in one loop, seconds (keeps the service and SIGTERM responsive).
 MAX_SPIN_SEC = 0.01
-#: QoS of driver_sim/events: reliable, transient local, the last 1000 events kept.
-EVENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Holding still published while the next release is still being simulated, seconds.
 WAIT_HOLD_SEC = 0.01
 
@@ -90,10 +82,6 @@ NODE_PHYSICS = ('platform_mass', 'slider_mass', 'damping', 'coulomb_friction', '
                 'hold_before', 'hold_after')
 
 
-class ParameterError(ValueError):
-    """A node parameter has a value outside its accepted range."""
-
-
 def _package_config(name):
     """Return the path of config/`name` in the installed package share (or None)."""
     try:
@@ -101,16 +89,6 @@ def _package_config(name):
         return Path(get_package_share_directory('prs3_calibration')) / 'config' / name
     except (ImportError, LookupError, OSError, ValueError):
         return None
-
-
-def _number(name, value, low, low_open=False, unit=''):
-    """Return `value` as a float if it is a finite number above `low`, else raise."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ParameterError(f'{name} must be a finite number ({unit}), got {value!r}')
-    if value < low or (low_open and value == low):
-        raise ParameterError(f'{name} must be {">" if low_open else ">="} {low:g} {unit}, '
-                             f'got {value!r}')
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -136,87 +114,85 @@ class Settings:
     workers: int
 
 
-# name -> (default, description); numbers are declared with dynamic typing so that
-# `-p damping:=40` (an integer) reaches the range checks below.
-PARAMETERS = {
-    'robot_file': ('', "YAML of the simulated robot's TRUE parameters (empty: the package's "
-                       'config/simulated_robot.yaml).'),
-    'plan_file': ('', "YAML plan of releases (empty: the package's config/demo_plan.yaml)."),
-    'rate_hz': (1000.0, 'Encoder sample and publish rate, Hz (> 0).'),
-    'encoder_resolution': (1e-7, 'Encoder quantisation step, m (>= 0; 0 = none).'),
-    'encoder_noise_std': (1e-6, 'Encoder Gaussian noise standard deviation, m (>= 0).'),
-    'damping': (ReleasePhysics.damping, 'Viscous damping of the released slider, N s/m (>= 0).'),
-    'platform_mass': (ReleasePhysics.platform_mass, 'Platform mass, kg (> 0).'),
-    'slider_mass': (ReleasePhysics.slider_mass, 'Released slider mass, kg (>= 0).'),
-    'coulomb_friction': (ReleasePhysics.coulomb_friction,
-                         'Coulomb friction of the released slider, N (>= 0).'),
-    'retract_margin': (ReleasePhysics.retract_margin,
-                       'Retraction past the fold before the joint locks again, m (> 0).'),
-    'hold_time': (ReleasePhysics.hold_before,
-                  'Rest before each release and after it locks again, s (>= 0).'),
-    'move_speed': (0.2, 'Peak joint speed of the commanded moves between releases, m/s (> 0).'),
-    'time_scale': (1.0, 'Simulated seconds per wall second during a plan (>= 0; 0 = as fast '
-                        'as max_publish_rate allows).'),
-    'max_publish_rate': (3000.0, 'Most joint_states messages per wall second, whatever '
-                                 'time_scale asks (> 0; subscribers must keep up with it).'),
-    'auto_start': (False, 'Run the plan once at start-up.'),
-    'start_delay': (1.0, 'Wall seconds before an auto_start plan begins (>= 0; time for '
-                         'subscribers to connect).'),
-    'min_subscribers': (0, 'Matched joint_states subscriptions an auto_start plan waits for '
-                           '(integer >= 0), so that the detector hears the first release.'),
-    'joint_names': (DEFAULT_JOINT_NAMES, 'JointState names of joints 0, 1, 2.'),
-    'seed': (-1, 'Seed of the encoder noise (integer >= 0; -1 = a fresh seed each start).'),
-    'workers': (1, 'Processes that simulate the next releases while this one publishes '
-                   '(0 to 4; 0 = simulate in the node process).'),
-}
+def _config_default(name):
+    """Return a default computed at start-up: the installed config/`name`, or '' if none."""
+    def default():
+        path = _package_config(name)
+        return str(path) if path is not None and path.is_file() else ''
+    return default
+
+
+def _existing_file(name, value):
+    """Return `value` as the Path of an existing file, or raise naming `name`."""
+    if not isinstance(value, str) or not value:
+        raise ParameterError(f'{name} must be the path of a YAML file, got {value!r} (leave '
+                             "it unset for the package's own file)")
+    path = Path(value).expanduser()
+    if not path.is_file():
+        raise ParameterError(f'{name}: no such file {path}')
+    return path
+
+
+# Numbers are declared with dynamic typing (the spec's default), so that `-p damping:=40`
+# (an integer) reaches the range checks.
+PARAMETERS = (
+    ParameterSpec('robot_file', _config_default('simulated_robot.yaml'),
+                  "YAML of the simulated robot's TRUE parameters (default: the package's "
+                  'config/simulated_robot.yaml).', _existing_file),
+    ParameterSpec('plan_file', _config_default('demo_plan.yaml'),
+                  "YAML plan of releases (default: the package's config/demo_plan.yaml).",
+                  _existing_file),
+    ParameterSpec('rate_hz', 1000.0, 'Encoder sample and publish rate, Hz (> 0).',
+                  number(above=0.0, unit='Hz')),
+    ParameterSpec('encoder_resolution', 1e-7, 'Encoder quantisation step, m (>= 0; 0 = none).',
+                  number(0.0, unit='m')),
+    ParameterSpec('encoder_noise_std', 1e-6, 'Encoder Gaussian noise standard deviation, m '
+                  '(>= 0).', number(0.0, unit='m')),
+    ParameterSpec('damping', ReleasePhysics.damping, 'Viscous damping of the released slider, '
+                  'N s/m (>= 0).', number(0.0, unit='N s/m')),
+    ParameterSpec('platform_mass', ReleasePhysics.platform_mass, 'Platform mass, kg (> 0).',
+                  number(above=0.0, unit='kg')),
+    ParameterSpec('slider_mass', ReleasePhysics.slider_mass, 'Released slider mass, kg (>= 0).',
+                  number(0.0, unit='kg')),
+    ParameterSpec('coulomb_friction', ReleasePhysics.coulomb_friction,
+                  'Coulomb friction of the released slider, N (>= 0).', number(0.0, unit='N')),
+    ParameterSpec('retract_margin', ReleasePhysics.retract_margin,
+                  'Retraction past the fold before the joint locks again, m (> 0).',
+                  number(above=0.0, unit='m')),
+    ParameterSpec('hold_time', ReleasePhysics.hold_before,
+                  'Rest before each release and after it locks again, s (>= 0).',
+                  number(0.0, unit='s')),
+    ParameterSpec('move_speed', 0.2, 'Peak joint speed of the commanded moves between '
+                  'releases, m/s (> 0).', number(above=0.0, unit='m/s')),
+    ParameterSpec('time_scale', 1.0, 'Simulated seconds per wall second during a plan (>= 0; '
+                  '0 = as fast as max_publish_rate allows).',
+                  number(0.0, unit='simulated s per s')),
+    ParameterSpec('max_publish_rate', 3000.0, 'Most joint_states messages per wall second, '
+                  'whatever time_scale asks (> 0; subscribers must keep up with it).',
+                  number(above=0.0, unit='messages/s')),
+    ParameterSpec('auto_start', False, 'Run the plan once at start-up.', boolean()),
+    ParameterSpec('start_delay', 1.0, 'Wall seconds before an auto_start plan begins (>= 0; '
+                  'time for subscribers to connect).', number(0.0, unit='s')),
+    ParameterSpec('min_subscribers', 0, 'Matched joint_states subscriptions an auto_start plan '
+                  'waits for (integer >= 0), so that the detector hears the first release.',
+                  integer(0)),
+    ParameterSpec('joint_names', list(DEFAULT_JOINT_NAMES), 'JointState names of joints 0, 1, '
+                  '2 (3 distinct non-empty names).', names(3, 'names (joints 0, 1, 2)')),
+    ParameterSpec('seed', -1, 'Seed of the encoder noise (integer >= 0; -1 = a fresh seed each '
+                  'start).', integer(-1, note=' (-1: a fresh seed)')),
+    ParameterSpec('workers', 1, 'Processes that simulate the next releases while this one '
+                  'publishes (0 to 4; 0 = simulate in the node process).', integer(0, 4)),
+)
 
 
 def read_settings(node):
-    """Declare and validate the node's parameters; return Settings or raise ParameterError."""
-    values = {}
-    for name, (default, description) in PARAMETERS.items():
-        descriptor = ParameterDescriptor(description=description, read_only=True,
-                                         dynamic_typing=True)
-        try:
-            values[name] = node.declare_parameter(name, default, descriptor).value
-        except Exception as error:   # rclpy's own exceptions for malformed overrides
-            raise ParameterError(f'{name}: {error}') from None
-    for name in ('robot_file', 'plan_file'):
-        if not isinstance(values[name], str):
-            raise ParameterError(f'{name} must be a file path (string), got {values[name]!r}')
-    for name in ('auto_start',):
-        if not isinstance(values[name], bool):
-            raise ParameterError(f'{name} must be true or false, got {values[name]!r}')
-    names = values['joint_names']
-    if (not isinstance(names, (list, tuple)) or len(names) != 3
-            or not all(isinstance(n, str) and n for n in names) or len(set(names)) != 3):
-        raise ParameterError(f'joint_names must be 3 distinct non-empty names (joints 0, 1, 2),'
-                             f' got {names!r}')
-    seed = values['seed']
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < -1:
-        raise ParameterError(f'seed must be an integer >= 0, or -1 for a fresh seed, got '
-                             f'{seed!r}')
-    min_subscribers = values['min_subscribers']
-    if (isinstance(min_subscribers, bool) or not isinstance(min_subscribers, int)
-            or min_subscribers < 0):
-        raise ParameterError(f'min_subscribers must be an integer >= 0, got '
-                             f'{min_subscribers!r}')
-    workers = values['workers']
-    if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= 4:
-        raise ParameterError(f'workers must be an integer from 0 to 4, got {workers!r}')
-    rate_hz = _number('rate_hz', values['rate_hz'], 0.0, True, 'Hz')
-    physics_values = {
-        'damping': _number('damping', values['damping'], 0.0, unit='N s/m'),
-        'platform_mass': _number('platform_mass', values['platform_mass'], 0.0, True, 'kg'),
-        'slider_mass': _number('slider_mass', values['slider_mass'], 0.0, unit='kg'),
-        'coulomb_friction': _number('coulomb_friction', values['coulomb_friction'], 0.0,
-                                    unit='N'),
-        'retract_margin': _number('retract_margin', values['retract_margin'], 0.0, True, 'm'),
-    }
-    hold = _number('hold_time', values['hold_time'], 0.0, unit='s')
-    physics = ReleasePhysics(hold_before=hold, hold_after=hold, **physics_values)
-    robot_file = _resolve_file('robot_file', values['robot_file'], 'simulated_robot.yaml')
-    plan_file = _resolve_file('plan_file', values['plan_file'], 'demo_plan.yaml')
+    """Declare and check the node's parameters; return Settings or raise ParameterError."""
+    values = declare_parameters(node, PARAMETERS)
+    hold = values['hold_time']
+    physics = ReleasePhysics(hold_before=hold, hold_after=hold,
+                             **{name: values[name] for name in NODE_PHYSICS
+                                if name not in ('hold_before', 'hold_after')})
+    robot_file, plan_file = values['robot_file'], values['plan_file']
     try:
         robot = KinematicParameters.from_yaml(robot_file)
     except ValueError as error:
@@ -227,35 +203,16 @@ def read_settings(node):
         raise ParameterError(f'plan_file: {error}') from None
     if len(plan) == 0:
         raise ParameterError(f'plan_file: {plan_file} holds no releases')
+    seed = values['seed']
     return Settings(
         robot=robot, robot_file=str(robot_file), plan=plan, plan_file=str(plan_file),
-        rate_hz=rate_hz,
-        encoder_resolution=_number('encoder_resolution', values['encoder_resolution'], 0.0,
-                                   unit='m'),
-        encoder_noise_std=_number('encoder_noise_std', values['encoder_noise_std'], 0.0,
-                                  unit='m'),
-        physics=physics,
-        move_speed=_number('move_speed', values['move_speed'], 0.0, True, 'm/s'),
-        time_scale=_number('time_scale', values['time_scale'], 0.0, unit='simulated s per s'),
-        max_publish_rate=_number('max_publish_rate', values['max_publish_rate'], 0.0, True,
-                                 'messages/s'),
-        auto_start=values['auto_start'],
-        start_delay=_number('start_delay', values['start_delay'], 0.0, unit='s'),
-        min_subscribers=min_subscribers, joint_names=list(names),
-        seed=None if seed == -1 else seed, workers=workers)
-
-
-def _resolve_file(name, value, default_name):
-    if value:
-        path = Path(value).expanduser()
-    else:
-        path = _package_config(default_name)
-        if path is None:
-            raise ParameterError(f'{name} is empty and the package share (config/'
-                                 f'{default_name}) cannot be found: give a path')
-    if not path.is_file():
-        raise ParameterError(f'{name}: no such file {path}')
-    return path
+        rate_hz=values['rate_hz'], encoder_resolution=values['encoder_resolution'],
+        encoder_noise_std=values['encoder_noise_std'], physics=physics,
+        move_speed=values['move_speed'], time_scale=values['time_scale'],
+        max_publish_rate=values['max_publish_rate'], auto_start=values['auto_start'],
+        start_delay=values['start_delay'], min_subscribers=values['min_subscribers'],
+        joint_names=values['joint_names'], seed=None if seed == -1 else seed,
+        workers=values['workers'])
 
 
 class DriverSimNode(Node):
@@ -284,9 +241,8 @@ class DriverSimNode(Node):
         self.plan_summary = None
         self.pacing = None            # (wall seconds, sample count, samples per wall second)
         self.auto_start_at = time.monotonic() + s.start_delay if s.auto_start else None
-        qos = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST)
-        self.joint_publisher = self.create_publisher(JointState, JOINT_STATES_TOPIC, qos)
+        self.joint_publisher = self.create_publisher(
+            JointState, JOINT_STATES_TOPIC, joint_states_qos())
         # Transient local: a subscriber that connects late still gets the recent events.
         self.event_publisher = self.create_publisher(String, EVENTS_TOPIC, EVENTS_QOS)
         self.service = self.create_service(Trigger, RUN_PLAN_SERVICE, self._on_run_plan)
@@ -434,7 +390,7 @@ class DriverSimNode(Node):
             event['wall_sec'] = time.monotonic() - self.plan_summary['wall_start']
             event['stamp'] = self._seconds(self.sample_count - 1)   # the plan's last sample
             self._set_pacing(1.0)      # back to real time while idle
-        self.event_publisher.publish(String(data=json.dumps(event)))
+        self.event_publisher.publish(event_message(event))
         if kind == 'release_started':
             self.get_logger().info(
                 f'release {event["index"] + 1}/{event["count"]}: joint {event["released"]} '
@@ -547,32 +503,8 @@ class _Block:
 
 
 def main(args=None):
-    """Run the driver_sim node until shutdown (SIGINT or SIGTERM); return the exit status."""
-    rclpy.init(args=args)
-    try:
-        node = DriverSimNode()
-    except ParameterError as error:
-        print(f'driver_sim: invalid parameter: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok():
-            try:
-                node.step(executor)
-            except Exception:
-                if rclpy.ok():
-                    raise
-                # SIGTERM / SIGINT shut the context down in the middle of a burst.
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the driver_sim node until SIGINT or SIGTERM; return the exit status."""
+    return run_node('driver_sim', DriverSimNode, args=args)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,96 @@
+# Copyright 2026 The prs3_calibration authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The package's ROS edge: topic and service names, QoS profiles, message <-> core conversions.
+
+Every node, :mod:`prs3_calibration.ros.client`, the demo, the benches and the tests take their
+names and QoS from here, so a publisher and its subscribers cannot disagree (a transient-local
+topic read with a volatile subscription loses what was published before it matched). The
+names themselves live in the rclpy-free :mod:`prs3_calibration.service.wiring`.
+"""
+
+import json
+import math
+
+from builtin_interfaces.msg import Time
+from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.service.wiring import (  # noqa: F401 (re-exported: the ROS edge)
+    CALIBRATE_SERVICE, CLEAR_READINGS_SERVICE, DEFAULT_JOINT_NAMES, EVENTS_TOPIC,
+    JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PROGRESS_TOPIC, READINGS_TOPIC, RUN_PLAN_SERVICE)
+from prs3_calibration_msgs.msg import CalibrationProgress
+from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+#: joint_states: reliable, deep (10 s of a 2 kHz stream), so a reader starved of CPU for
+#: seconds still receives every sample (a lost sample aborts a release).
+JOINT_STATES_DEPTH = 20000
+
+
+def joint_states_qos(depth=JOINT_STATES_DEPTH):
+    """Return the reliable KEEP_LAST QoS of ``joint_states`` with history `depth`."""
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+
+
+#: driver_sim/events: reliable and transient local, the last 1000 events kept, so a reader
+#: that matches late still gets them. Every reader must use this profile: a volatile
+#: subscription gets none of the events published before it matched.
+EVENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: calibration/parameters: late subscribers get the last published set.
+PARAMETERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: calibration/progress: one message per LM iteration, none lost by a slow reader.
+PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+#: singular_readings: deep enough for a burst of readings (a replayed log) while each is stored.
+READINGS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+STATE_NAMES = {CalibrationProgress.IDLE: 'IDLE', CalibrationProgress.COLLECTING: 'COLLECTING',
+               CalibrationProgress.RUNNING: 'RUNNING', CalibrationProgress.SUCCEEDED: 'SUCCEEDED',
+               CalibrationProgress.FAILED: 'FAILED'}
+FINISHED_STATES = (CalibrationProgress.SUCCEEDED, CalibrationProgress.FAILED)
+
+
+def parameters_message(params):
+    """Return a KinematicParameters message for a 12-vector or core KinematicParameters."""
+    v = params.as_vector() if isinstance(params, KinematicParameters) else params
+    v = [float(x) for x in v]
+    return KinematicParametersMsg(alpha=v[0], beta=v[1], r_p=v[2], l=v[3:6], gamma=v[6:9],
+                                  d0=v[9:12])
+
+
+def parameters_vector(msg):
+    """Return the 12-vector (model order, SI units) of a KinematicParameters message."""
+    return [msg.alpha, msg.beta, msg.r_p, *msg.l, *msg.gamma, *msg.d0]
+
+
+def stamp_message(origin_sec, seconds):
+    """Return a builtin_interfaces/Time for ``origin_sec + seconds`` (seconds)."""
+    whole = math.floor(seconds)
+    nanosec = int(round((seconds - whole) * 1e9))
+    if nanosec >= 1_000_000_000:
+        whole, nanosec = whole + 1, nanosec - 1_000_000_000
+    return Time(sec=int(origin_sec + whole), nanosec=nanosec)
+
+
+def event_message(event):
+    """Return the std_msgs/String of a driver_sim event dict (JSON)."""
+    return String(data=json.dumps(event))
+
+
+def event_dict(msg):
+    """Return the event dict of a driver_sim/events message."""
+    return json.loads(msg.data)
