@@ -122,14 +122,16 @@ def cpu_seconds(pid):
 
 def feed_node(processes, node, executor, rate_hz, seconds, t, q):
     """Start a detector, publish ``seconds`` of the stream at ``rate_hz``; return the counts."""
+    from prs3_calibration.ros.client import spin_until
+    from prs3_calibration.ros.interface import JOINT_STATES_TOPIC
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from ros_harness import spin_until
     from sensor_msgs.msg import JointState
 
     detector = processes.start('detector', '--ros-args', '-p', f'executor:={executor}',
                                name=f'detector-{executor}-{rate_hz:.0f}Hz')
     publisher = node.create_publisher(
-        JointState, 'joint_states', QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        JointState, JOINT_STATES_TOPIC,
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     if not spin_until(node, lambda: publisher.get_subscription_count() >= 1, 15.0):
         raise RuntimeError('detector did not subscribe:\n' + processes.report())
     count = int(seconds * STREAM_RATE_HZ)
@@ -163,15 +165,15 @@ def feed_node(processes, node, executor, rate_hz, seconds, t, q):
 def bench_node(seconds=10.0, rates=(1000.0, 3000.0, 10000.0),
                executors=('single_threaded', 'events')):
     """Feed a detector process at each publish rate; print messages sent and received."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
+    from prs3_calibration.service.node_processes import (
+        NodeProcesses, reserved_domain_id, ros_environment)
     import rclpy
     from rclpy.context import Context
-    import ros_harness
 
     t, q = release_stream(seconds)
     q = q.tolist()
-    with ros_harness.reserved_domain_id() as domain_id, tempfile.TemporaryDirectory() as logs:
-        processes = ros_harness.NodeProcesses(ros_harness.ros_environment(domain_id), logs)
+    with reserved_domain_id() as domain_id, tempfile.TemporaryDirectory() as logs:
+        processes = NodeProcesses(ros_environment(domain_id), logs)
         context = Context()
         rclpy.init(context=context, domain_id=domain_id)
         node = rclpy.create_node('bench_detector_feed', context=context)
@@ -189,10 +191,9 @@ def bench_node(seconds=10.0, rates=(1000.0, 3000.0, 10000.0),
                           f'{100 * load:6.1f} %  {sent_rate / STREAM_RATE_HZ:8.1f}')
             print('  (node CPU: share of one core while fed; 1 kHz target: dropped = 0)')
         finally:
-            processes.stop_all()
+            processes.stop_all()      # cleans the shared memory of a node it had to kill
             node.destroy_node()
             context.try_shutdown()
-            ros_harness.clean_fastdds_shared_memory()
 
 
 def main(argv=None):

@@ -100,24 +100,21 @@ def publish_cost(node, count=20000):
 
 def run_node(processes, node, namespace, simulated, workers, subscribe, max_rate):
     """Run the plan in a driver_sim process; return (ratio, received, expected, wall)."""
-    import json
-
-    from prs3_calibration.ros.driver_sim import EVENTS_QOS
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from ros_harness import spin_until
+    from prs3_calibration.ros.client import spin_until
+    from prs3_calibration.ros.interface import (
+        event_dict, EVENTS_QOS, EVENTS_TOPIC, joint_states_qos, JOINT_STATES_TOPIC)
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
     events, stamps = [], []
     subscriptions = [node.create_subscription(
-        String, f'{namespace}/driver_sim/events', lambda m: events.append(json.loads(m.data)),
+        String, f'{namespace}/{EVENTS_TOPIC}', lambda m: events.append(event_dict(m)),
         EVENTS_QOS)]
     if subscribe:
-        qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST)
         subscriptions.append(node.create_subscription(
-            JointState, f'{namespace}/joint_states',
-            lambda m: stamps.append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec), qos))
+            JointState, f'{namespace}/{JOINT_STATES_TOPIC}',
+            lambda m: stamps.append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec),
+            joint_states_qos(5000)))
     process = processes.start(
         'driver_sim', '--ros-args', '-r', f'__ns:={namespace}',
         '-p', f'robot_file:={ROBOT_FILE}', '-p', f'plan_file:={PLAN_FILE}',
@@ -151,13 +148,13 @@ def run_node(processes, node, namespace, simulated, workers, subscribe, max_rate
 
 def bench_node(simulated):
     """Print the node's speed in several set-ups."""
-    sys.path.insert(0, str(ROOT / 'test'))
+    from prs3_calibration.service.node_processes import (
+        NodeProcesses, reserved_domain_id, ros_environment)
     import rclpy
     from rclpy.context import Context
-    import ros_harness
 
-    with ros_harness.reserved_domain_id() as domain_id, tempfile.TemporaryDirectory() as logs:
-        processes = ros_harness.NodeProcesses(ros_harness.ros_environment(domain_id), logs)
+    with reserved_domain_id() as domain_id, tempfile.TemporaryDirectory() as logs:
+        processes = NodeProcesses(ros_environment(domain_id), logs)
         context = Context()
         rclpy.init(context=context, domain_id=domain_id)
         node = rclpy.create_node('bench_driver_sim', context=context)
@@ -180,10 +177,9 @@ def bench_node(simulated):
             print('  (target: >= 20x real time with publishing; a subscriber that cannot keep '
                   'up loses samples, hence the default max_publish_rate 3000/s)')
         finally:
-            processes.stop_all()
+            processes.stop_all()      # cleans the shared memory of a node it had to kill
             node.destroy_node()
             context.try_shutdown()
-            ros_harness.clean_fastdds_shared_memory()
 
 
 def main(argv=None):

@@ -23,8 +23,6 @@ without ROS. The fixtures built on these helpers live in ``conftest.py``: ``ros_
 ``ros_env``, ``ros_node``, ``ros_processes``.
 """
 
-import time
-
 from prs3_calibration.service.node_processes import (  # noqa: F401 (the harness's API)
     clean_fastdds_shared_memory, LOCALHOST_ONLY, NodeProcess, NodeProcessError, NodeProcesses,
     reserved_domain_id, resolve_executable, ros_environment, STOP_TIMEOUT_SEC)
@@ -39,28 +37,9 @@ STARTUP_TIMEOUT_SEC = 180.0
 
 def spin_until(node, condition, timeout_sec, poll_sec=0.05):
     """Spin ``node`` until ``condition()`` is true; return whether it became true in time."""
-    from rclpy.executors import SingleThreadedExecutor
+    from prs3_calibration.ros.client import spin_until as spin
 
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    try:
-        deadline = time.monotonic() + timeout_sec
-        while not condition():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return False
-            executor.spin_once(timeout_sec=min(poll_sec, remaining))
-        return True
-    finally:
-        executor.remove_node(node)
-        executor.shutdown()
-
-
-def matched_count(endpoint):
-    """Return how many peers a publisher (subscriptions) or a subscription (publishers) has."""
-    if hasattr(endpoint, 'get_subscription_count'):
-        return endpoint.get_subscription_count()
-    return endpoint.get_publisher_count()
+    return spin(node, condition, timeout_sec, poll_sec)
 
 
 def wait_for_matches(node, endpoints, timeout_sec):
@@ -71,6 +50,8 @@ def wait_for_matches(node, endpoints, timeout_sec):
     (count_subscribers lists an endpoint before it has matched ours): what a publisher sends
     before a volatile subscription has matched is lost.
     """
+    from prs3_calibration.ros.client import matched_count
+
     return spin_until(node, lambda: all(matched_count(endpoint) >= count
                                         for endpoint, count in endpoints), timeout_sec)
 

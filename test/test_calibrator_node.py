@@ -29,7 +29,8 @@ from prs3_calibration.apps.cli import main as cli_main
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.service.dataset import load_readings
 import pytest
-from ros_harness import call_service, spin_until, wait_for_service
+from ros_harness import (
+    call_service, spin_until, STARTUP_TIMEOUT_SEC, wait_for_matches, wait_for_service)
 from synthetic_readings import NOMINAL_FILE, reference_yaml, stored_readings
 import yaml
 
@@ -58,8 +59,8 @@ class Calibrator:
                            'noise_std': NOISE_STD, **parameters}
         self.progress = []
         self.published = []
-        self.node.create_subscription(self.msg.CalibrationProgress, 'calibration/progress',
-                                      self.progress.append, 100)
+        self.progress_sub = self.node.create_subscription(
+            self.msg.CalibrationProgress, 'calibration/progress', self.progress.append, 100)
         self.readings_pub = self.node.create_publisher(
             self.msg.SingularReading, 'singular_readings', 1000)
 
@@ -70,11 +71,12 @@ class Calibrator:
         self.process = self.processes.start('calibrator', *arguments,
                                             name=f'calibrator-{len(self.processes.processes)}')
         self.calibrate_client = wait_for_service(self.node, self.srv.Calibrate, 'calibrate',
-                                                 TIMEOUT_SEC)
+                                                 STARTUP_TIMEOUT_SEC)
         self.clear_client = wait_for_service(self.node, self.trigger, 'clear_readings',
                                              TIMEOUT_SEC)
-        assert spin_until(self.node, lambda: self.readings_pub.get_subscription_count() > 0,
-                          TIMEOUT_SEC)
+        # Both volatile: what is sent before they match is lost.
+        assert wait_for_matches(self.node, [(self.readings_pub, 1), (self.progress_sub, 1)],
+                                STARTUP_TIMEOUT_SEC)
         return self
 
     def publish(self, readings):

@@ -17,8 +17,9 @@
 
 Starts ``driver_sim`` (the simulated robot, true parameters from
 ``config/simulated_robot.yaml``), ``detector`` and ``calibrator`` as separate processes on a
-ROS domain of their own (localhost discovery), runs the plan, waits for its readings, calls
-``calibrate`` and compares the published parameters with the simulated truth. Only this
+ROS domain of their own (localhost discovery), wired as ``launch/demo.launch.py`` wires them
+(:data:`prs3_calibration.service.wiring.DEMO_SYSTEM`), runs the plan, waits for its readings,
+calls ``calibrate`` and compares the published parameters with the simulated truth. Only this
 summary reads the truth; the calibrator starts from the nominal robot and gets, as a homing
 measurement would give it, the true d01 as a tight prior (unless ``--no-reference``). rclpy is
 imported only inside :func:`run`.
@@ -26,11 +27,7 @@ imported only inside :func:`run`.
 
 import contextlib
 import json
-import os
 from pathlib import Path
-import signal
-import subprocess
-import sys
 import tempfile
 import time
 
@@ -40,16 +37,18 @@ from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.planning import validate
 from prs3_calibration.service.dataset import ReadingDataset
+from prs3_calibration.service.node_processes import (
+    NodeProcessError, NodeProcesses, reserved_domain_id, ros_environment)
 from prs3_calibration.service.paths import config_file
 from prs3_calibration.service.solve import solve, solve_settings
+from prs3_calibration.service.wiring import (
+    DEMO_SYSTEM, DRIVER_SIM, JOINT_STATES_TOPIC, READINGS_TOPIC)
 
 #: Standard deviation (m) of the homing reference for d01 given to the calibrator.
 HOMING_STD = 1e-7
-NODE_START_TIMEOUT_SEC = 30.0
+#: Longest wait for the nodes to come up, s (each imports numpy, scipy and rclpy).
+NODE_START_TIMEOUT_SEC = 120.0
 READINGS_AFTER_PLAN_SEC = 3.0
-CONNECT_SETTLE_SEC = 1.0
-STOP_TIMEOUT_SEC = 5.0
-EVENTS_TOPIC = 'driver_sim/events'
 
 
 class DemoError(RuntimeError):
@@ -58,108 +57,6 @@ class DemoError(RuntimeError):
 
 def _say(text=''):
     print(text, flush=True)
-
-
-def executable(name):
-    """Return the console script `name` installed beside this interpreter (or by ament)."""
-    candidates = [Path(sys.executable).parent / name]
-    with contextlib.suppress(ImportError, LookupError, OSError, ValueError):
-        from ament_index_python.packages import get_package_prefix
-
-        candidates.append(Path(get_package_prefix('prs3_calibration')) / 'lib'
-                          / 'prs3_calibration' / name)
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    raise DemoError(f'executable {name!r} not found in ' + ', '.join(map(str, candidates)))
-
-
-class NodeGroup:
-    """Node processes of the demo, each in its own process group, logs in `log_dir`."""
-
-    def __init__(self, env, log_dir):
-        self.env = env
-        self.log_dir = Path(log_dir)
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.processes = {}
-
-    def start(self, name, parameters):
-        """
-        Start console script `name` with its installed parameter file and `parameters`.
-
-        The file is ``config/<name>.yaml`` when the package has one (what a launch file would
-        pass); `parameters` {name: value} override it.
-        """
-        arguments = ['--ros-args']
-        with contextlib.suppress(FileNotFoundError):
-            arguments += ['--params-file', str(config_file(f'{name}.yaml'))]
-        for key, value in parameters.items():
-            arguments += ['-p', f'{key}:={value}']
-        with open(self.log_dir / f'{name}.log', 'wb') as log:
-            self.processes[name] = subprocess.Popen(
-                [str(executable(name)), *arguments], env=self.env, stdin=subprocess.DEVNULL,
-                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-
-    def check_running(self):
-        """Raise DemoError with its log's end if a node has exited."""
-        for name, process in self.processes.items():
-            if process.poll() is not None:
-                raise DemoError(f'{name} exited with status {process.returncode}:\n'
-                                + self.tail(name))
-
-    def tail(self, name, lines=15):
-        """Return the last `lines` lines of node `name`'s log."""
-        text = (self.log_dir / f'{name}.log').read_text(errors='replace')
-        return '\n'.join(text.splitlines()[-lines:])
-
-    def stop_all(self):
-        """Stop every node: SIGTERM, wait, then SIGKILL; return True if one was killed."""
-        for process in self.processes.values():
-            if process.poll() is None:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(process.pid, signal.SIGTERM)
-        killed = False
-        for process in self.processes.values():
-            try:
-                process.wait(STOP_TIMEOUT_SEC)
-            except subprocess.TimeoutExpired:
-                killed = True
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(process.pid, signal.SIGKILL)
-                process.wait(STOP_TIMEOUT_SEC)
-        return killed
-
-
-def clean_shared_memory():
-    """Remove Fast DDS shared-memory files left by killed nodes (``fastdds shm clean``)."""
-    tool = Path(sys.prefix) / 'tools' / 'fastdds' / 'fastdds.py'
-    if tool.exists():
-        subprocess.run([sys.executable, str(tool), 'shm', 'clean'], check=False,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30)
-
-
-@contextlib.contextmanager
-def isolated_domain():
-    """Yield a ROS_DOMAIN_ID no other coordinated process uses (ros-domain-coordinator)."""
-    try:
-        import domain_coordinator
-    except ImportError:
-        raise DemoError('the demo needs the ros-domain-coordinator package to choose a free '
-                        'ROS domain (bash scripts/bootstrap.sh installs it)') from None
-    with domain_coordinator.domain_id() as domain:
-        yield domain
-
-
-def node_environment(domain):
-    """Return the environment for the demo's nodes: its domain, localhost discovery."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    if (Path(sys.prefix) / 'share' / 'ament_index').is_dir():
-        # This interpreter's prefix is a ROS prefix (PyPI wheels): let ament find it.
-        parts = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
-        env['AMENT_PREFIX_PATH'] = os.pathsep.join(
-            [sys.prefix] + [p for p in parts if p != sys.prefix])
-    return env
 
 
 def write_references(path, truth):
@@ -241,79 +138,84 @@ class Collector:
 def _wait(session, nodes, condition, timeout_sec, what):
     deadline = time.monotonic() + timeout_sec
     while not condition():
-        nodes.check_running()
+        try:
+            nodes.check_running()
+        except NodeProcessError as error:
+            raise DemoError(str(error)) from None
         if time.monotonic() > deadline:
             raise DemoError(f'timed out after {timeout_sec:g} s waiting for {what}')
         session.spin_until(condition, 0.2)
+
+
+def node_overrides(args, files):
+    """Return the demo's parameters {node name: {name: value}} over the system's wiring."""
+    return {
+        # Reading noise unknown (0): the std devs come from the fit's residuals, since the
+        # detector's peak fit averages encoder samples and beats the encoder noise.
+        'calibrator': {'nominal_file': files['nominal'], 'dataset_file': files['dataset'],
+                       'output_file': files['output'], 'noise_std': 0.0,
+                       'reference_file': files['references'] or ''},
+        'driver_sim': {'robot_file': files['truth'], 'plan_file': files['plan'],
+                       'encoder_noise_std': args.noise, 'encoder_resolution': args.resolution,
+                       'time_scale': args.time_scale, 'seed': args.seed},
+    }
 
 
 def run_nodes(args, files, domain):
     """Run the three nodes, the plan and the calibration; return (response, collector)."""
     from prs3_calibration.ros.client import parameters_vector, RosSession
 
-    nodes = NodeGroup(node_environment(domain), files['out'] / 'logs')
     collector = Collector()
-    try:
-        nodes.start('calibrator', {
-            'nominal_file': files['nominal'], 'dataset_file': files['dataset'],
-            # Reading noise unknown (0): the std devs come from the fit's residuals, since the
-            # detector's peak fit averages encoder samples and beats the encoder noise.
-            'output_file': files['output'], 'noise_std': 0.0,
-            'reference_file': files['references'] or ''})
-        # The events executor needs ~4x less CPU per message: headroom for a loaded machine
-        # and for streams above 1 kHz (time_scale > 1).
-        nodes.start('detector', {'executor': 'events'})
-        nodes.start('driver_sim', {
-            'robot_file': files['truth'], 'plan_file': files['plan'],
-            'encoder_noise_std': args.noise, 'encoder_resolution': args.resolution,
-            'time_scale': args.time_scale, 'seed': args.seed})
-        with RosSession('prs3_calib_demo', domain_id=domain) as session:
-            session.subscribe_progress(collector.on_progress)
-            session.subscribe_events(EVENTS_TOPIC, collector.on_event)
-            session.subscribe_parameters(collector.parameters.append)
-            graph = session.node
+    overrides = node_overrides(args, files)
+    with NodeProcesses(ros_environment(domain), files['out'] / 'logs') as nodes, \
+            RosSession('prs3_calib_demo', domain_id=domain) as session:
+        # Transient local, as published: no event is lost to a late match.
+        session.subscribe_events(collector.on_event)
+        session.subscribe_progress(collector.on_progress)
+        session.subscribe_parameters(collector.parameters.append)
+        graph = session.node
+        receivers = [node for node in DEMO_SYSTEM if node.name != DRIVER_SIM.name]
+        driver = next(node for node in DEMO_SYSTEM if node.name == DRIVER_SIM.name)
+        for node in receivers:
+            nodes.start_node(node, overrides.get(node.name))
 
-            def connected():
-                return (graph.count_subscribers('joint_states') >= 1
-                        and graph.count_publishers('singular_readings') >= 1
-                        and graph.count_subscribers('singular_readings') >= 1
-                        and graph.count_publishers(EVENTS_TOPIC) >= 1)
-            _wait(session, nodes, connected, NODE_START_TIMEOUT_SEC, 'the three nodes to connect')
-            # The graph lists an endpoint before every peer has matched it: give the
-            # driver -> detector link a moment, or the first release may be missed.
-            session.spin_for(CONNECT_SETTLE_SEC)
-            started = session.trigger('run_plan', NODE_START_TIMEOUT_SEC)
-            if not started.success:
-                raise DemoError(f'driver_sim refused run_plan: {started.message}')
-            _say(f'driver_sim: {started.message}')
-            _wait(session, nodes, lambda: collector.plan_complete is not None, args.timeout,
-                  'the plan to complete')
-            complete = collector.plan_complete
-            passed = complete['outcomes'].get('passed_fold', 0)
-            _say(f'plan complete: outcomes {complete["outcomes"]}, '
-                 f'{complete["simulated_sec"]:.1f} s simulated in {complete["wall_sec"]:.1f} s')
-            with contextlib.suppress(DemoError):
-                _wait(session, nodes, lambda: collector.readings >= passed,
-                      READINGS_AFTER_PLAN_SEC, 'the last readings')
-            if collector.readings < passed:
-                _say(f'WARNING: {collector.readings} readings stored for {passed} releases '
-                     f'that passed their fold (detector summary below; logs in '
-                     f'{nodes.log_dir})')
-            _say(f'calling calibrate on {collector.readings} readings ...')
-            response = session.calibrate(wait_sec=NODE_START_TIMEOUT_SEC,
-                                         timeout_sec=args.timeout)
-            if response.success:
-                _wait(session, nodes, lambda: collector.parameters, 10.0,
-                      'calibration/parameters')
-                published = parameters_vector(collector.parameters[-1])
-                if published != parameters_vector(response.parameters):
-                    raise DemoError('the parameters published on calibration/parameters '
-                                    'differ from the calibrate answer')
-            else:
-                session.spin_for(0.2)
-    finally:
-        if nodes.stop_all():
-            clean_shared_memory()
+        def receivers_up():
+            return (graph.count_subscribers(JOINT_STATES_TOPIC) >= 1
+                    and graph.count_publishers(READINGS_TOPIC) >= 1
+                    and graph.count_subscribers(READINGS_TOPIC) >= 1)
+        # The calibrator and the detector listen before the driver exists; the driver then
+        # runs its plan once its own joint_states publisher has matched the detector
+        # (auto_start with min_subscribers, in the wiring), so the first release is heard.
+        _wait(session, nodes, receivers_up, NODE_START_TIMEOUT_SEC, 'the detector and the '
+              'calibrator to start')
+        nodes.start_node(driver, overrides[driver.name])
+        _wait(session, nodes, lambda: collector.events, NODE_START_TIMEOUT_SEC,
+              'driver_sim to start its plan')
+        _say(f'driver_sim: plan started: {collector.events[0]["count"]} releases')
+        _wait(session, nodes, lambda: collector.plan_complete is not None, args.timeout,
+              'the plan to complete')
+        complete = collector.plan_complete
+        passed = complete['outcomes'].get('passed_fold', 0)
+        _say(f'plan complete: outcomes {complete["outcomes"]}, '
+             f'{complete["simulated_sec"]:.1f} s simulated in {complete["wall_sec"]:.1f} s')
+        with contextlib.suppress(DemoError):
+            _wait(session, nodes, lambda: collector.readings >= passed,
+                  READINGS_AFTER_PLAN_SEC, 'the last readings')
+        if collector.readings < passed:
+            _say(f'WARNING: {collector.readings} readings stored for {passed} releases '
+                 f'that passed their fold (detector summary below; logs in '
+                 f'{nodes.log_dir})')
+        _say(f'calling calibrate on {collector.readings} readings ...')
+        response = session.calibrate(wait_sec=NODE_START_TIMEOUT_SEC, timeout_sec=args.timeout)
+        if response.success:
+            _wait(session, nodes, lambda: collector.parameters, 10.0,
+                  'calibration/parameters')
+            published = parameters_vector(collector.parameters[-1])
+            if published != parameters_vector(response.parameters):
+                raise DemoError('the parameters published on calibration/parameters '
+                                'differ from the calibrate answer')
+        else:
+            session.spin_for(0.2)
     return response, collector
 
 
@@ -358,9 +260,12 @@ def run(args):
     else:
         _say('  absolute reference: none (--no-reference): the platform height is weakly '
              'determined')
-    with isolated_domain() as domain:
-        _say(f'  ROS_DOMAIN_ID {domain} (reserved), discovery LOCALHOST')
-        response, collector = run_nodes(args, files, domain)
+    try:
+        with reserved_domain_id() as domain:
+            _say(f'  ROS_DOMAIN_ID {domain} (reserved), discovery LOCALHOST')
+            response, collector = run_nodes(args, files, domain)
+    except NodeProcessError as error:
+        raise DemoError(str(error)) from None
     success = bool(response.success)
     _say(('calibration succeeded: ' if success else 'CALIBRATION FAILED: ') + response.message)
     stored = (ReadingDataset(files['dataset'], repair=False).readings

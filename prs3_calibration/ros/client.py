@@ -50,6 +50,27 @@ def format_progress(msg):
     return line
 
 
+def spin_until(node, condition, timeout_sec, poll_sec=0.05):
+    """
+    Spin `node` alone until `condition()` is true; return whether it became true in time.
+
+    For a node without a session (a test's or a bench's); `timeout_sec` in seconds.
+    """
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout_sec
+        while not condition():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            executor.spin_once(timeout_sec=min(poll_sec, remaining))
+        return True
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+
+
 def matched_count(endpoint):
     """Return how many peers a publisher (subscriptions) or a subscription (publishers) has."""
     if hasattr(endpoint, 'get_subscription_count'):

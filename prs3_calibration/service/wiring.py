@@ -62,13 +62,15 @@ DETECTOR = NodeLaunch('detector', 'detector', 'detector.yaml')
 CALIBRATOR = NodeLaunch('calibrator', 'calibrator', 'calibrator.yaml')
 
 #: The simulated robot: driver_sim -> joint_states -> detector -> singular_readings ->
-#: calibrator. The calibrator and detector start first, so that nothing the driver publishes
-#: goes unheard. The events executor takes ~4x less CPU per message in the detector: headroom
-#: on a loaded machine and for streams above 1 kHz.
+#: calibrator. The driver runs its plan at start-up, once its joint_states publisher has
+#: matched the detector (so the first release is heard); the demo also starts it only when
+#: the calibrator and the detector are up. The events executor takes ~4x less CPU per message
+#: in the detector: headroom on a loaded machine and for streams above 1 kHz.
 DEMO_SYSTEM = (
     CALIBRATOR,
     NodeLaunch('detector', 'detector', 'detector.yaml', parameters={'executor': 'events'}),
-    DRIVER_SIM,
+    NodeLaunch('driver_sim', 'driver_sim', 'driver_sim.yaml',
+               parameters={'auto_start': True, 'min_subscribers': 1}),
 )
 
 #: A real robot: its driver publishes ``joint_states`` (remap it with `joint_states_topic`);
