@@ -40,7 +40,8 @@ def test_noise_free_readings_recover_every_parameter(base_name, plan_name, unequ
     true = perturbed(base)
     plan = paper_plan(base) if plan_name == 'paper' else unequal_plans[base_name]
     assert plan_name == 'paper' or np.any(plan.q_locked[:, 0] != plan.q_locked[:, 1])
-    result = calibrate(readings_of(true, plan), base)
+    # Noise-free readings determine the common height too: nothing is held.
+    result = calibrate(readings_of(true, plan), base, height_prior_std=None)
     assert result.success, result.message
     error = np.abs(result.parameters.as_vector() - true.as_vector())
     assert np.max(error) <= 1e-10, dict(zip(PARAMETER_NAMES, error))
@@ -57,7 +58,7 @@ def test_fixed_parameter_is_held_and_the_rest_recovered(unequal_plans):
     assert result.parameters.gamma[1] == initial.gamma[1]
     assert result.std_dev[PARAMETER_NAMES.index('d01')] == 0.0
     assert result.free == tuple(n for n in PARAMETER_NAMES if n not in ('d01', 'gamma2'))
-    assert result.reference == 'fixed d0'
+    assert result.reference == 'held'
     assert np.max(np.abs(result.parameters.as_vector() - true.as_vector())) <= 1e-10
 
 
@@ -69,7 +70,7 @@ def test_a_tight_prior_pins_its_parameter(unequal_plans):
     result = calibrate(readings, NOMINAL, priors={'d02': (pinned, 1e-8)}, noise_std=1e-6)
     assert abs(result.parameters.d0[1] - pinned) <= 5e-8
     assert result.std_dev[PARAMETER_NAMES.index('d02')] <= 1e-8
-    assert result.reference == 'prior d0'
+    assert result.reference == 'prior'
     loose = calibrate(readings, NOMINAL, priors={'d02': (pinned, 1.0)}, noise_std=1e-6)
     assert abs(loose.parameters.d0[1] - pinned) > 1e-4   # a loose prior does not pin it
 
@@ -81,10 +82,10 @@ def test_height_reference_fixes_the_absolute_height(unequal_plans):
     readings = readings_of(true, plan, 1e-6, rng)
     q_ref = np.array([0.26, 0.26, 0.26])
     z_true = float(forward_kinematics(true, q_ref).position[2])
-    without = calibrate(readings, NOMINAL, noise_std=1e-6)
+    without = calibrate(readings, NOMINAL, noise_std=1e-6, height_prior_std=None)
     with_ref = calibrate(readings, NOMINAL, noise_std=1e-6,
                          references=[HeightReference(q_ref, z_true + 1e-6 * rng.normal(), 1e-6)])
-    assert with_ref.reference == 'height reference' and without.reference == 'none'
+    assert with_ref.reference == 'measured points' and without.reference == 'none'
     assert any('no absolute reference' in w for w in without.warnings)
     assert not any('no absolute reference' in w for w in with_ref.warnings)
     d0 = [PARAMETER_NAMES.index(n) for n in ('d01', 'd02', 'd03')]
@@ -97,7 +98,7 @@ def test_progress_is_reported_every_iteration(unequal_plans):
     true = perturbed(NOMINAL)
     calls = []
     result = calibrate(readings_of(true, paper_plan(NOMINAL)), NOMINAL,
-                       progress=lambda *args: calls.append(args))
+                       progress=lambda *args: calls.append(args), height_prior_std=None)
     assert [c[0] for c in calls] == list(range(1, result.iterations + 1))
     assert calls[-1][1] < calls[0][1]
     assert result.cost_history == [c[1] for c in calls]
@@ -122,7 +123,8 @@ def test_unknown_noise_is_estimated_from_the_residuals(unequal_plans):
 def test_errors_in_variables_weighting_uses_the_locked_sensitivity():
     true = perturbed(NOMINAL)
     plan = paper_plan(NOMINAL)
-    weighted = calibrate(readings_of(true, plan), NOMINAL, noise_std=1e-6)
+    weighted = calibrate(readings_of(true, plan), NOMINAL, noise_std=1e-6,
+                         height_prior_std=None)
     # Noise-free data: the weights change the statistics, not the (exact) solution.
     assert np.max(np.abs(weighted.parameters.as_vector() - true.as_vector())) <= 1e-10
     assert np.all(np.isfinite(weighted.std_dev))
@@ -131,7 +133,10 @@ def test_errors_in_variables_weighting_uses_the_locked_sensitivity():
 def test_too_few_readings_is_refused():
     readings = readings_of(NOMINAL, paper_plan(NOMINAL))[:11]
     with pytest.raises(CalibrationError, match='11 readings .* 12 free parameters'):
-        calibrate(readings, NOMINAL)
+        calibrate(readings, NOMINAL, height_prior_std=None)
+    # Holding the common height leaves 11 coordinates to fit.
+    with pytest.raises(CalibrationError, match='10 readings .* 11 free parameters'):
+        calibrate(readings[:10], NOMINAL)
     result = calibrate(readings, NOMINAL.replace(d01=0.1), fixed=['d01'])   # 11 for 11 is fine
     assert result.readings_used == 11
 
@@ -143,16 +148,24 @@ def test_unproducible_readings_are_named():
         calibrate(readings, NOMINAL)
 
 
-def test_gross_outlier_fails_with_its_index(unequal_plans):
+def test_gross_outlier_is_set_aside_by_name(unequal_plans):
     plan = unequal_plans['nominal']
-    readings = readings_of(perturbed(NOMINAL), plan, 1e-6, np.random.default_rng(1))
+    true = perturbed(NOMINAL)
+    readings = readings_of(true, plan, 1e-6, np.random.default_rng(1))
+    clean = calibrate(readings, NOMINAL, noise_std=1e-6)
     q = readings[7].q.copy()
     q[readings[7].released] += 2e-3
     readings[7] = Reading(readings[7].released, q)
     for noise_std in (1e-6, None):       # given, or estimated robustly from the residuals
         result = calibrate(readings, NOMINAL, noise_std=noise_std)
-        assert not result.success
-        assert result.message.startswith('readings [7')     # the worst suspect comes first
+        assert result.success, result.message
+        assert [index for index, _ in result.excluded] == [7]
+        assert abs(result.excluded[0][1] + 2e-3) < 1e-4          # its residual, m
+        assert 'readings [7] set aside as gross errors' in result.message
+        assert result.readings_used == len(readings) - 1
+        # The fit is that of the clean readings without reading 7: far below the 2 mm error.
+        assert np.max(np.abs(result.parameters.as_vector()
+                             - clean.parameters.as_vector())) < 1e-4
 
 
 def test_non_convergence_is_reported():
@@ -164,7 +177,7 @@ def test_non_convergence_is_reported():
 
 def test_ill_conditioning_is_warned_with_the_weak_combination():
     result = calibrate(readings_of(perturbed(NOMINAL), paper_plan(NOMINAL)), NOMINAL,
-                       noise_std=1e-6)
+                       noise_std=1e-6, height_prior_std=None)
     assert result.condition_number > 1e4
     warning = next(w for w in result.warnings if 'ill-conditioned' in w)
     top = np.argsort(-np.abs(result.weak_direction))[:4]

@@ -30,6 +30,7 @@ from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
 from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
 from prs3_calibration.core.singularity import LOCKED_JOINTS, solve_folds
 from scipy.optimize import least_squares
+import scipy.stats
 import yaml
 
 #: Reading weight (m) used when the encoder noise is unknown; the covariance is then scaled
@@ -44,6 +45,21 @@ RANK_DEFICIENT_CONDITION = 1e10
 UNRESOLVED_NOISE = 1e-9
 #: |studentised residual| / sigma above which a reading is reported as not reproducible.
 OUTLIER_SIGMA = 6.0
+#: Significance level of the model-adequacy chi-square test: with the reading precision known,
+#: a fit whose weighted residuals have a chi-square p-value below it is not a success. A robot
+#: that matches the model is flagged with this probability (0.1 %).
+ADEQUACY_SIGNIFICANCE = 1e-3
+#: RMS residual (m) above which a fit of readings of unknown precision is never a success:
+#: singular readings of a robot the model represents reproduce to micrometres (the detector's
+#: fit RMS is a few micrometres at most), so tens of micrometres mean gross errors in the
+#: readings or a robot the model cannot represent.
+RESIDUAL_CEILING = 50e-6
+#: Largest fraction of the readings the robust fit may set aside as gross errors; beyond it
+#: the readings are inconsistent and the calibration fails.
+MAX_EXCLUDED_FRACTION = 0.25
+#: Default std (m) of the prior that holds the common height (mean d0) at the initial
+#: parameters' value when no absolute reference fixes it: their stated tolerance.
+DEFAULT_HEIGHT_PRIOR_STD = 1e-3
 #: Prior standard deviation (m) below which a prior on a d0 counts as a homing reference.
 HOMING_PRIOR_STD = 1e-5
 _D0_NAMES = ('d01', 'd02', 'd03')
@@ -58,11 +74,14 @@ class Reading:
     """
     One singular reading: `released` joint (0, 1, 2) and all three encoder readings `q` (m).
 
-    `q[released]` is the singular reading; the two others are the locked readings.
+    `q[released]` is the singular reading; the two others are the locked readings. `std` (m,
+    finite, > 0) is the reading's standard deviation when known (e.g. from the detector's fit),
+    None when unknown; it is the same for all three encoders of the reading.
     """
 
     released: int
     q: np.ndarray
+    std: float = None
 
     def __post_init__(self):
         released = self.released
@@ -82,11 +101,13 @@ class Reading:
         q.setflags(write=False)
         object.__setattr__(self, 'released', int(released))
         object.__setattr__(self, 'q', q)
+        object.__setattr__(self, 'std', _checked_std(self.std))
 
     def __eq__(self, other):
         if not isinstance(other, Reading):
             return NotImplemented
-        return self.released == other.released and bool(np.array_equal(self.q, other.q))
+        return (self.released == other.released and bool(np.array_equal(self.q, other.q))
+                and self.std == other.std)
 
     __hash__ = None
 
@@ -101,15 +122,33 @@ class Reading:
         return float(self.q[self.released])
 
     def to_dict(self):
-        """Return a JSON-ready dict {'released': int, 'q': [m, m, m]}."""
-        return {'released': self.released, 'q': [float(v) for v in self.q]}
+        """Return a JSON-ready dict {'released': int, 'q': [m, m, m], 'std': m (if known)}."""
+        data = {'released': self.released, 'q': [float(v) for v in self.q]}
+        if self.std is not None:
+            data['std'] = self.std
+        return data
 
     @classmethod
     def from_dict(cls, data):
-        """Build a reading from {'released': ..., 'q': [...]} (other keys are metadata)."""
+        """Build a reading from {'released', 'q'[, 'std']} (other keys are metadata)."""
         if not isinstance(data, dict) or 'released' not in data or 'q' not in data:
             raise ValueError('reading must be a mapping with keys "released" and "q"')
-        return cls(data['released'], data['q'])
+        return cls(data['released'], data['q'], data.get('std'))
+
+
+def _checked_std(std):
+    """Return a reading std (m) as a float, or None; raise ValueError naming the range."""
+    if std is None:
+        return None
+    if isinstance(std, (bool, np.bool_)):
+        raise ValueError(f'reading std must be a number > 0 (m) or None, got {std!r}')
+    try:
+        value = float(std)
+    except (TypeError, ValueError):
+        raise ValueError(f'reading std must be a number > 0 (m) or None, got {std!r}') from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f'reading std must be finite and > 0 (m) or None, got {std!r}')
+    return value
 
 
 @dataclass(frozen=True)
@@ -138,14 +177,21 @@ class HeightReference:
 @dataclass
 class CalibrationResult:
     """
-    Outcome of :func:`calibrate` (SI units; 12-vectors in PARAMETER_NAMES order).
+    Outcome of :func:`calibrate` (SI units; parameter vectors in the model's name order).
 
     `std_dev` and `covariance` are 0 for fixed parameters; `correlation` is NaN there.
     `condition_number` is that of the column-scaled weighted Jacobian of the free parameters;
-    `weak_direction` its weakest unit combination of parameters (12,). `rms_residual` (m) is
-    the RMS of predicted - measured singular readings; `residuals` (N,) those differences (m).
-    `reference` says what fixes the absolute height: 'fixed d0', 'prior d0', 'height
-    reference' or 'none'.
+    `weak_direction` its weakest unit combination of parameters. `residuals` (N,) are
+    predicted - measured singular readings (m) of every reading at the final parameters (NaN
+    where the final model cannot produce one), `rms_residual` (m) their RMS over the readings
+    used. `excluded` lists (index, residual m) of the readings set aside as gross errors;
+    `readings_used` counts the others. Model adequacy, when the reading precision is known:
+    `chi2` of the weighted residuals, `dof` (rows - free parameters), `chi2_per_dof`,
+    `adequacy_p_value` and `adequate` (True / False; None, with NaN figures, when the precision
+    is unknown). `reference` says what fixes the absolute height: 'measured points' (height or
+    point references), 'prior' (a tight d0 prior, or the initial height held to
+    `height_prior_std`), 'held' (a d0 fixed at its initial value) or 'none';
+    `reference_note` what that leaves uncertain.
     """
 
     parameters: KinematicParameters
@@ -164,6 +210,36 @@ class CalibrationResult:
     readings_used: int
     warnings: list = field(default_factory=list)
     cost_history: list = field(default_factory=list)
+    excluded: list = field(default_factory=list)
+    chi2: float = math.nan
+    dof: int = 0
+    chi2_per_dof: float = math.nan
+    adequacy_p_value: float = math.nan
+    adequate: bool = None
+    reference_note: str = ''
+    solver_status: int = None
+
+
+def solver_message(status, max_iterations=None):
+    """
+    Return the package's sentence for a scipy least_squares `status` (-1 .. 4).
+
+    Statuses > 0 are convergence, 0 the evaluation limit, -1 an improper problem.
+    """
+    limit = f' ({max_iterations} iterations)' if max_iterations is not None else ''
+    sentences = {
+        -1: 'did not converge: the solver refused the problem as posed (improper input)',
+        0: f'did not converge: the iteration limit{limit} was reached; allow more iterations '
+           'or start nearer the solution',
+        1: 'converged: the gradient of the cost fell below the tolerance',
+        2: 'converged: the cost stopped decreasing (relative change below the tolerance)',
+        3: 'converged: the parameter step fell below the tolerance',
+        4: 'converged: both the cost change and the parameter step fell below the tolerance',
+    }
+    try:
+        return sentences[int(status)]
+    except (KeyError, TypeError, ValueError):
+        return f'did not converge: unknown solver status {status!r}'
 
 
 def describe_direction(direction, names=PARAMETER_NAMES, count=4):
@@ -198,26 +274,23 @@ def _as_readings(readings):
 class _Problem:
     """Residuals and Jacobian of one calibration, with warm-started fold solves."""
 
-    def __init__(self, readings, initial, free, priors, references, noise_std, progress):
-        self.released = np.array([r.released for r in readings])
-        self.q_locked = np.array([r.q_locked for r in readings])
+    def __init__(self, readings, sigma, initial, basis, priors, references, progress, counter):
+        self.released = np.array([r.released for r in readings], dtype=int)
+        self.q_locked = np.array([r.q_locked for r in readings]).reshape(-1, 2)
         self.measured = np.array([r.value for r in readings])
+        self.sigma = np.asarray(sigma, dtype=float)
         self.initial = initial.as_vector()
-        self.free = np.array([parameter_index(n) for n in free], dtype=int)
+        self.basis = basis
         self.priors = priors
         self.references = list(references)
-        self.sigma = UNKNOWN_NOISE_SCALE if noise_std is None else float(noise_std)
-        self.noise_known = noise_std is not None
         self.progress = progress
+        self.counter = counter
         self.folds = None
         self.cache = {}
-        self.iteration = 0
-        self.cost_history = []
 
     def full(self, x):
-        k = self.initial.copy()
-        k[self.free] = x
-        return k
+        """Return the parameter vector k = initial + basis x (x = 0 at the start)."""
+        return self.initial + self.basis @ x
 
     def evaluate(self, x):
         """Return (residual vector, Jacobian wrt x) at x, cached by value."""
@@ -230,7 +303,7 @@ class _Problem:
         self.folds = folds
         residual, jac = observation_system(k, folds, self.measured, self.sigma, self.priors,
                                            self.references)
-        result = residual, jac[:, self.free]
+        result = residual, jac @ self.basis
         self.cache = {key: result}
         return result
 
@@ -244,12 +317,12 @@ class _Problem:
 
     def jac(self, x):
         residual, jac = self.evaluate(x)
-        self.iteration += 1
+        self.counter['iterations'] += 1
         cost = 0.5 * float(residual @ residual)
-        self.cost_history.append(cost)
+        self.counter['costs'].append(cost)
         if self.progress is not None:
             rms = float(np.sqrt(np.mean((self.folds.q_star - self.measured) ** 2)))
-            self.progress(self.iteration, cost, rms)
+            self.progress(self.counter['iterations'], cost, rms)
         return jac
 
     @property
@@ -259,20 +332,22 @@ class _Problem:
 
 def observation_system(k, folds, measured, sigma, priors, references):
     """
-    Return the weighted residuals (rows,) and Jacobian (rows, 12) of a calibration at k.
+    Return the weighted residuals (rows,) and Jacobian (rows, P) of a calibration at k (P,).
 
     Rows: the singular readings of `folds` against `measured` (m), weighted by the effective
     std sigma sqrt(1 + |dq*/dq_locked|^2) (errors in variables: the locked readings' noise
-    propagates through the fold); then each prior {name: (value, std)}; then each
-    HeightReference. Shared by calibrate() and planning.predict_accuracy().
+    propagates through the fold), `sigma` (m) one value or one per reading; then each prior
+    {name: (value, std)}; then each HeightReference. Shared by calibrate() and
+    planning.predict_accuracy().
     """
+    k = np.asarray(k, dtype=float)
     scale = sigma * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
     rows = [(folds.q_star - measured) / scale]
     jacs = [folds.dq_dk / scale[:, None]]
     for name, (value, std) in priors.items():
         index = parameter_index(name)
         rows.append(np.array([(k[index] - value) / std]))
-        unit = np.zeros((1, 12))
+        unit = np.zeros((1, k.size))
         unit[0, index] = 1.0 / std
         jacs.append(unit)
     for reference in references:
@@ -284,53 +359,79 @@ def observation_system(k, folds, measured, sigma, priors, references):
 
 def height_and_gradient(k, q, step=1e-7):
     """
-    Return the platform-centre height (m) at readings q and its gradient wrt k (12,).
+    Return the platform-centre height (m) at readings q and its gradient wrt k (P,).
 
     Central differences: each costs one FDS (no nested fold solve), accurate to ~1e-9.
     """
+    k = np.asarray(k, dtype=float)
+
     def height(vector):
         return float(forward_kinematics(KinematicParameters.from_vector(vector), q).position[2])
-    gradient = np.empty(12)
-    for i in range(12):
-        dk = np.zeros(12)
+    gradient = np.empty(k.size)
+    for i in range(k.size):
+        dk = np.zeros(k.size)
         dk[i] = step
         gradient[i] = (height(k + dk) - height(k - dk)) / (2.0 * step)
     return height(k), gradient
 
 
-def _reference_kind(fixed, priors, references):
-    if any(name in fixed for name in _D0_NAMES):
-        return 'fixed d0'
-    if any(name in _D0_NAMES and std <= HOMING_PRIOR_STD for name, (_, std) in priors.items()):
-        return 'prior d0'
+def _basis(free, hold_height):
+    """
+    Return the (P, n) map from fit coordinates to parameter changes, and the held direction.
+
+    Each free parameter is a coordinate; holding the common height makes the last d0 follow
+    the others (d03 = 3 mean(d0) - d01 - d02), so the mean d0 stays at its initial value.
+    The held direction (P,) is the common d0 shift (None when nothing is held).
+    """
+    names = [n for n in free if not (hold_height and n == _D0_NAMES[-1])]
+    basis = np.zeros((len(PARAMETER_NAMES), len(names)))
+    for column, name in enumerate(names):
+        basis[parameter_index(name), column] = 1.0
+        if hold_height and name in _D0_NAMES:
+            basis[parameter_index(_D0_NAMES[-1]), column] = -1.0
+    if not hold_height:
+        return basis, None
+    common = np.zeros(len(PARAMETER_NAMES))
+    common[[parameter_index(n) for n in _D0_NAMES]] = 1.0
+    return basis, common
+
+
+def _reference(fixed, priors, references, height_prior_std):
+    """Return (reference kind, note, hold the common height?) for calibrate()'s inputs."""
     if references:
-        return 'height reference'
-    return 'none'
+        return ('measured points', f'absolute height set by {len(references)} measured '
+                f'platform point(s), to their stated std', False)
+    homing = [f'{name} ({std:.3g} m)' for name, (_, std) in priors.items()
+              if name in _D0_NAMES and std <= HOMING_PRIOR_STD]
+    if homing:
+        return 'prior', f'absolute height set by the homing prior on {", ".join(homing)}', False
+    held = [name for name in _D0_NAMES if name in fixed]
+    if held:
+        return ('held', f'absolute height held by {", ".join(held)} fixed at the initial '
+                'value, which no measurement established: it is known only as well as the '
+                'initial parameters are', False)
+    if height_prior_std is not None:
+        return ('held', f'absolute height known only to the initial parameters\' tolerance '
+                f'({height_prior_std * 1e3:.3g} mm): the common d0 is held at its initial '
+                'value and that tolerance is added to the covariance', True)
+    return ('none', 'absolute height not fixed: the common d0 shift is only weakly determined '
+            'by the readings', False)
 
 
-def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std=None,
-              progress=None, max_iterations=100):
-    """
-    Identify the kinematic parameters from singular readings by Levenberg-Marquardt.
+def _reading_sigma(readings, noise_std):
+    """Return (sigma per reading (N,) m, precision known?, description of the source)."""
+    count = len(readings)
+    if noise_std is not None:
+        return np.full(count, float(noise_std)), True, f'given noise_std {noise_std:.3g} m'
+    stds = [r.std for r in readings]
+    if count and all(s is not None for s in stds):
+        return np.array(stds, dtype=float), True, 'per-reading std'
+    return np.full(count, UNKNOWN_NOISE_SCALE), False, 'unknown'
 
-    `readings`: :class:`Reading` objects (or (released, q) pairs / dicts). `initial`: the
-    KinematicParameters to start from (e.g. nominal). `fixed`: names held at `initial`.
-    `priors`: {name: (value, std)} (m or rad). `references`: :class:`HeightReference` items.
-    `noise_std`: reading noise (m); residuals are weighted for the locked readings' noise
-    too (errors in variables); with it the covariance is absolute, without it (None) it is
-    scaled by the fit's reduced chi-square, i.e. the noise is estimated from the residuals.
-    `progress(iteration, cost, rms_m)` is called once per LM iteration; `max_iterations`
-    bounds them (as 2 x max_iterations residual evaluations, an LM iteration costing one or
-    two). Returns :class:`CalibrationResult`; raises CalibrationError when the inputs cannot
-    be calibrated (too few readings, readings the model cannot produce near `initial`,
-    unknown names).
-    """
-    if not isinstance(initial, KinematicParameters):
-        raise CalibrationError('initial must be a KinematicParameters')
-    readings = _as_readings(readings)
+
+def _validated_priors(priors):
     priors = dict(priors or {})
     try:
-        fixed = _check_names(fixed, 'fixed')
         _check_names(priors, 'priors')
     except ValueError as error:
         raise CalibrationError(str(error)) from None
@@ -343,25 +444,185 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
             raise CalibrationError(f'prior {name}: value must be finite and std > 0, got '
                                    f'{prior!r}')
         priors[name] = (value, std)
+    return priors
+
+
+def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std=None,
+              progress=None, max_iterations=100, height_prior_std=DEFAULT_HEIGHT_PRIOR_STD):
+    """
+    Identify the kinematic parameters from singular readings by Levenberg-Marquardt.
+
+    `readings`: :class:`Reading` objects (or (released, q) pairs / dicts). `initial`: the
+    KinematicParameters to start from (e.g. nominal). `fixed`: names held at `initial`.
+    `priors`: {name: (value, std)} (m or rad). `references`: :class:`HeightReference` items.
+    `noise_std`: reading noise (m); when None and every reading has a `std`, those are the
+    precision. Residuals are weighted for the locked readings' noise too (errors in
+    variables); with a known precision the covariance is absolute and a chi-square test
+    (ADEQUACY_SIGNIFICANCE) decides whether the model fits; without it the covariance is
+    scaled by the fit's reduced chi-square and a fit whose RMS residual exceeds
+    RESIDUAL_CEILING fails. Readings with gross errors are found by a robust fit, set aside
+    (at most MAX_EXCLUDED_FRACTION of them) and named in the result. `height_prior_std` (m,
+    default DEFAULT_HEIGHT_PRIOR_STD = 1 mm; None to disable): without an absolute reference
+    (references, a homing prior on a d0, a fixed d0), the common d0 is held at `initial`'s
+    value by a prior of this std. `progress(iteration, cost, rms_m)` is called once per
+    Jacobian evaluation; `max_iterations` bounds each fit (as 2 x max_iterations residual
+    evaluations). Returns :class:`CalibrationResult`; raises CalibrationError when the inputs
+    cannot be calibrated (no free parameter, too few readings, readings the model cannot
+    produce near `initial`, unknown names).
+    """
+    if not isinstance(initial, KinematicParameters):
+        raise CalibrationError('initial must be a KinematicParameters')
+    readings = _as_readings(readings)
+    try:
+        fixed = _check_names(fixed, 'fixed')
+    except ValueError as error:
+        raise CalibrationError(str(error)) from None
+    priors = _validated_priors(priors)
     if noise_std is not None and not (math.isfinite(noise_std) and noise_std > 0.0):
         raise CalibrationError(f'noise_std must be > 0 m or None, got {noise_std!r}')
+    if height_prior_std is not None and not (math.isfinite(height_prior_std)
+                                             and height_prior_std > 0.0):
+        raise CalibrationError(f'height_prior_std must be > 0 m or None, got '
+                               f'{height_prior_std!r}')
     references = list(references)
     free = tuple(n for n in PARAMETER_NAMES if n not in fixed)
-    rows = len(readings) + len(priors) + len(references)
-    if rows < len(free):
+    if not free:
+        raise CalibrationError(f'all {len(PARAMETER_NAMES)} parameters are fixed: nothing to '
+                               'calibrate; hold fewer of ' + ' '.join(PARAMETER_NAMES))
+    reference, note, hold_height = _reference(fixed, priors, references, height_prior_std)
+    basis, held_direction = _basis(free, hold_height)
+    n_free = basis.shape[1]
+    if len(readings) + len(priors) + len(references) < n_free:
         raise CalibrationError(
             f'{len(readings)} readings (+{len(priors)} priors, +{len(references)} references) '
-            f'for {len(free)} free parameters: need at least {len(free)} observations')
-    problem = _Problem(readings, initial, free, priors, references, noise_std, progress)
-    x0 = initial.as_vector()[problem.free]
+            f'for {n_free} free parameters: need at least {n_free} observations')
+    sigma, precision_known, precision_source = _reading_sigma(readings, noise_std)
+    counter = {'iterations': 0, 'costs': []}
+
+    def problem_of(kept, previous=None):
+        problem = _Problem([readings[i] for i in kept], sigma[kept], initial, basis, priors,
+                           references, progress, counter)
+        if previous is not None and previous.folds is not None:
+            # Warm-start the kept readings' folds from the previous fit's.
+            mask = np.isin(previous.kept, kept)
+            problem.folds = type(previous.folds)(*(
+                getattr(previous.folds, name)[mask]
+                for name in previous.folds.__dataclass_fields__))
+        problem.kept = kept
+        return problem
+
+    kept = np.arange(len(readings))
+    problem = problem_of(kept)
+    x0 = np.zeros(n_free)
     try:
         problem.evaluate(x0)
     except KinematicsError as error:
         raise CalibrationError(_unproducible(readings, initial, error)) from None
-    solution = least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale='jac',
-                             ftol=1e-15, xtol=1e-15, gtol=1e-15,
-                             max_nfev=2 * max_iterations)
-    return _summarise(problem, solution, readings, initial, fixed, priors, references, free)
+    solution = _least_squares(problem, x0, max_iterations)
+    screen = _Screen(problem, solution, precision_known)
+    if screen.suspects.size and not screen.rank_deficient:
+        kept, problem, solution = _set_aside_gross_errors(
+            problem, solution, kept, problem_of, precision_known, max_iterations,
+            len(readings))
+    context = _Context(readings, initial, fixed, priors, references, free, reference, note,
+                       precision_known, precision_source, counter, max_iterations,
+                       held_direction, height_prior_std)
+    return _summarise(problem, solution, kept, context)
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What _summarise needs besides the final fit."""
+
+    readings: list
+    initial: KinematicParameters
+    fixed: tuple
+    priors: dict
+    references: list
+    free: tuple
+    reference: str
+    reference_note: str
+    precision_known: bool
+    precision_source: str
+    counter: dict
+    max_iterations: int
+    held_direction: np.ndarray
+    height_prior_std: float
+
+
+def _least_squares(problem, x0, max_iterations, **robust):
+    """Run one fit of `problem` from x0: LM, or TRF with a robust `loss` / `f_scale`."""
+    if robust:
+        return least_squares(problem.fun, x0, jac=problem.jac, method='trf', x_scale='jac',
+                             ftol=1e-12, xtol=1e-12, gtol=1e-12,
+                             max_nfev=2 * max_iterations, **robust)
+    return least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale='jac',
+                         ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=2 * max_iterations)
+
+
+class _Screen:
+    """Studentised residuals of a fit's readings and those beyond OUTLIER_SIGMA robust sigma."""
+
+    def __init__(self, problem, solution, precision_known):
+        residual, jac = problem.evaluate(solution.x)
+        count = problem.measured.size
+        norms = np.linalg.norm(jac, axis=0)
+        norms[norms == 0.0] = 1.0
+        singular = np.linalg.svd(jac / norms, compute_uv=False)
+        self.rank_deficient = not (singular[-1] > 0
+                                   and singular[0] / singular[-1] < RANK_DEFICIENT_CONDITION)
+        q, _ = np.linalg.qr(jac)
+        leverage = np.clip(np.sum(q ** 2, axis=1), 0.0, 1.0 - 1e-12)
+        self.studentised = np.abs(residual / np.sqrt(1.0 - leverage))[:count]
+        self.scale = robust_scale(self.studentised, precision_known)
+        order = np.argsort(-self.studentised)
+        self.suspects = order[self.studentised[order] > OUTLIER_SIGMA * self.scale]
+
+
+def robust_scale(weighted_residuals, precision_known):
+    """
+    Return a robust sigma (weighted units) of residuals: 1.4826 x median |r|, floored.
+
+    The floor is the stated precision (1) when it is known, else UNRESOLVED_NOISE: no
+    encoder resolves finer, so noise-free data do not make rounding errors outliers.
+    """
+    floor = 1.0 if precision_known else UNRESOLVED_NOISE / UNKNOWN_NOISE_SCALE
+    values = np.abs(np.asarray(weighted_residuals, dtype=float))
+    return max(1.4826 * float(np.median(values)), floor) if values.size else floor
+
+
+def _set_aside_gross_errors(problem, solution, kept, problem_of, precision_known,
+                            max_iterations, total, rounds=3):
+    """
+    Return (kept indices, problem, solution) after setting aside readings with gross errors.
+
+    A robust pass (soft-L1 loss at the robust residual scale, annealed down) finds the fit
+    the bulk of the readings agree on; readings beyond OUTLIER_SIGMA robust sigma there are
+    set aside and a plain LM refits the others, repeated while new ones appear. Setting aside
+    more than MAX_EXCLUDED_FRACTION of the readings is refused: the fit on all is returned.
+    """
+    limit = int(math.floor(MAX_EXCLUDED_FRACTION * total))
+    for _ in range(rounds):
+        x = solution.x
+        try:
+            for _ in range(3):     # anneal the robust scale towards the bulk's
+                residual = problem.evaluate(x)[0][:problem.measured.size]
+                scale = robust_scale(residual, precision_known)
+                x = _least_squares(problem, x, max_iterations, loss='soft_l1',
+                                   f_scale=scale).x
+            residual = problem.evaluate(x)[0][:problem.measured.size]
+        except (KinematicsError, ValueError):
+            return kept, problem, solution     # the robust fit left the valid range
+        scale = robust_scale(residual, precision_known)
+        bad = np.flatnonzero(np.abs(residual) > OUTLIER_SIGMA * scale)
+        if bad.size == 0 or total - kept.size + bad.size > limit:
+            return kept, problem, solution
+        kept = np.delete(kept, bad)
+        problem = problem_of(kept, problem)
+        solution = _least_squares(problem, x, max_iterations)
+        if not _Screen(problem, solution, precision_known).suspects.size:
+            break
+    return kept, problem, solution
 
 
 def _unproducible(readings, params, error):
@@ -375,90 +636,151 @@ def _unproducible(readings, params, error):
             f'reading for their locked readings): {error}')
 
 
-def _summarise(problem, solution, readings, initial, fixed, priors, references, free):
+def _all_residuals(params, readings):
+    """Return predicted - measured singular readings (N,) m at `params`, NaN where none."""
+    released = np.array([r.released for r in readings], dtype=int)
+    q_locked = np.array([r.q_locked for r in readings]).reshape(-1, 2)
+    measured = np.array([r.value for r in readings])
+    folds = solve_folds(params, released, q_locked, allow_invalid=True)
+    return np.where(folds.valid, folds.q_star - measured, np.nan)
+
+
+def _adequacy(residual, n_free, precision_known):
+    """Return (chi2, dof, chi2 per dof, p-value, adequate) of the weighted residual rows."""
+    dof = residual.size - n_free
+    chi2 = float(residual @ residual)
+    if not precision_known or dof <= 0:
+        return chi2, dof, (chi2 / dof if dof > 0 else math.nan), math.nan, None
+    p_value = float(scipy.stats.chi2.sf(chi2, dof))
+    return chi2, dof, chi2 / dof, p_value, bool(p_value >= ADEQUACY_SIGNIFICANCE)
+
+
+def _summarise(problem, solution, kept, context):
     x = solution.x
     warnings = []
     try:
         residual, jac = problem.evaluate(x)
     except (KinematicsError, ValueError) as error:
         raise CalibrationError(f'calibration ended at invalid parameters: {error}') from None
+    n_params = len(PARAMETER_NAMES)
     params = KinematicParameters.from_vector(problem.full(x))
     differences = problem.folds.q_star - problem.measured
+    residuals = np.full(len(context.readings), np.nan)
+    residuals[kept] = differences
+    excluded_index = np.setdiff1d(np.arange(len(context.readings)), kept)
+    if excluded_index.size:
+        residuals[excluded_index] = _all_residuals(
+            params, [context.readings[i] for i in excluded_index])
+    excluded = [(int(i), float(residuals[i])) for i in excluded_index]
     n_rows, n_free = jac.shape
     column_norm = np.linalg.norm(jac, axis=0)
     column_norm[column_norm == 0.0] = 1.0
     _, singular, vt = np.linalg.svd(jac / column_norm, full_matrices=False)
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else math.inf
-    weak = np.zeros(12)
-    weak[problem.free] = vt[-1] / column_norm
+    weak = problem.basis @ (vt[-1] / column_norm)
     weak /= np.linalg.norm(weak)
-    covariance = np.zeros((12, 12))
+    chi2, dof, chi2_per_dof, p_value, adequate = _adequacy(residual, n_free,
+                                                           context.precision_known)
     rank_deficient = not condition < RANK_DEFICIENT_CONDITION
     if not rank_deficient:
         inverse = np.linalg.inv(jac.T @ jac)
-        if not problem.noise_known:
-            dof = n_rows - n_free
-            chi2 = float(residual @ residual)
-            inverse *= chi2 / dof if dof > 0 else math.nan
+        if not context.precision_known:
+            inverse *= chi2_per_dof
             if dof <= 0:
                 warnings.append('as many observations as free parameters: no noise estimate, '
                                 'standard deviations unknown (NaN)')
-        covariance[np.ix_(problem.free, problem.free)] = inverse
+        covariance = problem.basis @ inverse @ problem.basis.T
+        if context.held_direction is not None:
+            covariance += _held_height_covariance(problem, x, jac, context)
     else:
-        covariance[np.ix_(problem.free, problem.free)] = math.inf
+        touched = np.any(problem.basis != 0.0, axis=1)
+        covariance = np.where(np.outer(touched, touched), math.inf, 0.0)
     std_dev = np.sqrt(np.diag(covariance))
     with np.errstate(invalid='ignore', divide='ignore'):
         correlation = covariance / np.outer(std_dev, std_dev)
     if condition > CONDITION_WARNING:
         warnings.append(f'ill-conditioned problem (condition number {condition:.3g}); weakest '
                         f'parameter combination: {describe_direction(weak)}')
-    reference = _reference_kind(fixed, priors, references)
-    if reference == 'none':
-        warnings.append('no absolute reference (known d0 or height observation): the platform '
-                        'height is weakly determined (common d0 shift)')
-    success = bool(solution.success)
-    message = solution.message if isinstance(solution.message, str) else str(solution.message)
-    if not success:
-        message = f'Levenberg-Marquardt did not converge: {message}'
-    # A rank-deficient fit has no meaningful leverages, so outliers are not looked for there.
-    suspects = [] if rank_deficient else _suspect_readings(residual, jac, len(readings),
-                                                           problem.noise_known)
-    if rank_deficient:
-        success = False
-        message = (f'rank-deficient problem (condition number {condition:.3g}): the readings '
-                   f'do not determine {describe_direction(weak)}; add releases of other joints '
-                   'and locked levels, or hold parameters fixed')
-    elif suspects:
-        success = False
-        worst = ', '.join(f'{differences[i] * 1e6:+.1f} um' for i in suspects)
-        message = (f'readings {suspects} cannot be reproduced by the model near the initial '
-                   f'parameters (studentised residual > {OUTLIER_SIGMA:g} sigma: {worst}); '
-                   'remove or re-measure them'
-                   + (f', or free a held parameter ({", ".join(fixed)})' if fixed else ''))
+    if context.reference in ('none', 'held'):
+        warnings.append(f'no absolute reference (known d0 or height observation): '
+                        f'{context.reference_note}')
+    rms = float(np.sqrt(np.mean(differences ** 2))) if differences.size else math.nan
+    success, message = _verdict(solution, problem, kept, rank_deficient, condition, weak,
+                                excluded, rms, chi2_per_dof, p_value, adequate, context)
     return CalibrationResult(
         parameters=params, std_dev=std_dev, covariance=covariance, correlation=correlation,
-        condition_number=condition, weak_direction=weak,
-        rms_residual=float(np.sqrt(np.mean(differences ** 2))), residuals=differences,
-        iterations=problem.iteration, success=success, message=message, reference=reference,
-        free=free, readings_used=len(readings), warnings=warnings,
-        cost_history=list(problem.cost_history))
+        condition_number=condition, weak_direction=weak, rms_residual=rms,
+        residuals=residuals, iterations=context.counter['iterations'], success=success,
+        message=message, reference=context.reference, free=context.free,
+        readings_used=int(kept.size), warnings=warnings,
+        cost_history=list(context.counter['costs']), excluded=excluded, chi2=chi2, dof=dof,
+        chi2_per_dof=chi2_per_dof, adequacy_p_value=p_value, adequate=adequate,
+        reference_note=context.reference_note, solver_status=int(solution.status))
 
 
-def _suspect_readings(residual, jac, count, noise_known, most=5):
+def _held_height_covariance(problem, x, jac, context):
     """
-    Return up to `most` reading indices whose studentised residual exceeds OUTLIER_SIGMA.
+    Return the covariance (P, P) the held common height's tolerance adds to the estimate.
 
-    Studentising (r_i / sqrt(1 - h_ii), h the hat matrix) keeps a gross error from hiding
-    behind the fit it has dragged along; the worst comes first. With the noise unknown, sigma
-    is estimated robustly (1.4826 x median), never below UNRESOLVED_NOISE.
+    Moving the held mean d0 by c moves the fit by s c, s = e - B (J^T J)^-1 J^T J e (e the
+    common d0 shift, J the weighted Jacobian in fit coordinates, B the basis): the readings
+    re-adjust the other parameters. The tolerance height_prior_std then adds std^2 s s^T.
     """
-    q, _ = np.linalg.qr(jac)
-    leverage = np.clip(np.sum(q ** 2, axis=1), 0.0, 1.0 - 1e-12)
-    studentised = np.abs(residual / np.sqrt(1.0 - leverage))[:count]
-    sigma = 1.0 if noise_known else max(1.4826 * float(np.median(studentised)),
-                                        UNRESOLVED_NOISE / UNKNOWN_NOISE_SCALE)
-    order = np.argsort(-studentised)
-    return [int(i) for i in order[:most] if studentised[i] > OUTLIER_SIGMA * sigma]
+    e = context.held_direction
+    k = problem.full(x)
+    full_jac = observation_system(k, problem.folds, problem.measured, problem.sigma,
+                                  problem.priors, problem.references)[1]
+    moved = full_jac @ e
+    unscaled = np.linalg.solve(jac.T @ jac, jac.T @ moved)
+    sensitivity = e - problem.basis @ unscaled
+    return context.height_prior_std ** 2 * np.outer(sensitivity, sensitivity)
+
+
+def _verdict(solution, problem, kept, rank_deficient, condition, weak, excluded, rms,
+             chi2_per_dof, p_value, adequate, context):
+    """Return (success, message) of a finished fit, worst problem first."""
+    status = solver_message(solution.status, context.max_iterations)
+    aside = ''
+    if excluded:
+        aside = (f'; readings {[i for i, _ in excluded]} set aside as gross errors (residuals '
+                 + ', '.join(f'{r * 1e6:+.1f} um' for _, r in excluded)
+                 + ') and kept out of the fit')
+    if rank_deficient:
+        return False, (f'rank-deficient problem (condition number {condition:.3g}): the '
+                       f'readings do not determine {describe_direction(weak)}; add releases of '
+                       'other joints and locked levels, or hold parameters fixed')
+    if solution.status <= 0:
+        return False, status + aside
+    if adequate is False:
+        ratio = math.sqrt(chi2_per_dof)
+        return False, (
+            f'the model does not fit the readings: RMS weighted residual {ratio:.3g}x the '
+            f"readings' precision ({context.precision_source}; chi-square p-value "
+            f'{p_value:.2g} < {ADEQUACY_SIGNIFICANCE:g}): the robot has errors the '
+            f'{len(PARAMETER_NAMES)}-parameter model cannot represent; try the extended '
+            "model (model='extended')"
+            + (f', or free a held parameter ({", ".join(context.fixed)})'
+               if context.fixed else '') + aside)
+    if not context.precision_known and rms > RESIDUAL_CEILING:
+        return False, (
+            f'RMS residual {rms * 1e6:.4g} um exceeds {RESIDUAL_CEILING * 1e6:g} um, more than '
+            'singular readings of a robot the model represents carry (reading precision '
+            'unknown): the readings contain gross errors or the robot has errors the model '
+            "cannot represent; give noise_std or per-reading std to test the model, try the "
+            "extended model (model='extended')"
+            + (f', or free a held parameter ({", ".join(context.fixed)})'
+               if context.fixed else '') + aside)
+    remaining = _Screen(problem, solution, context.precision_known)
+    if remaining.suspects.size:
+        suspects = [int(kept[j]) for j in remaining.suspects[:5]]
+        differences = problem.folds.q_star - problem.measured
+        worst = ', '.join(f'{differences[j] * 1e6:+.1f} um' for j in remaining.suspects[:5])
+        return False, (f'readings {suspects} cannot be reproduced by the model near the '
+                       f'initial parameters (studentised residual > {OUTLIER_SIGMA:g} robust '
+                       f'sigma: {worst}) and could not be set aside (at most '
+                       f'{MAX_EXCLUDED_FRACTION:.0%} of the readings): the readings are '
+                       'inconsistent; check them' + aside)
+    return True, status + aside
 
 
 def load_references(path):
