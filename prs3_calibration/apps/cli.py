@@ -24,6 +24,8 @@ import argparse
 import math
 import sys
 
+from prs3_calibration.apps.field_commands import add_field_commands, FIELD_COMMANDS
+from prs3_calibration.apps.field_commands import FieldCommandError
 from prs3_calibration.core.model import PARAMETER_NAMES
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -165,6 +167,7 @@ def build_parser():
     plan.add_argument('--nominal', metavar='FILE',
                       help='parameters to plan for (default: config/nominal_robot.yaml)')
     plan.add_argument('--out', metavar='FILE', required=True, help='plan YAML to write')
+    add_field_commands(commands)
     return parser
 
 
@@ -283,6 +286,14 @@ def run_watch(args, ros_args):
     return EXIT_OK if finished[-1] == CalibrationProgress.SUCCEEDED else EXIT_FAILED
 
 
+def run_field(args):
+    """Run a recorded-bag or verification command (detect, record-sim, verify, verify-plan)."""
+    try:
+        return FIELD_COMMANDS[args.command](args)
+    except (ValueError, FileNotFoundError, FieldCommandError) as error:
+        raise CommandError(str(error)) from None
+
+
 def run_demo(args):
     """Run the simulated end-to-end calibration."""
     from prs3_calibration.apps.demo import DemoError, run
@@ -310,6 +321,8 @@ def main(argv=None):
             return run_calibrate(args, ros_args)
         if args.command == 'watch':
             return run_watch(args, ros_args)
+        if args.command in FIELD_COMMANDS:
+            return run_field(args)
         return run_demo(args)
     except CommandError as error:
         print(f'prs3-calib {args.command}: error: {error}', file=sys.stderr)

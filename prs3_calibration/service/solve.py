@@ -159,6 +159,8 @@ def result_metadata(result, settings, dataset=None, initial_source=None, date=No
         'noise_std': settings.noise_std,
         'message': result.message,
         'warnings': list(result.warnings),
+        # 12 x 12, PARAMETER_NAMES order (m, rad): what `prs3-calib verify` tests against.
+        'covariance': [[float(v) for v in row] for row in result.covariance],
     }
 
 
