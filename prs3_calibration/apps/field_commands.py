@@ -99,8 +99,8 @@ def add_field_commands(commands):
     detect = commands.add_parser(
         'detect', help='detect singular readings in a recorded bag (no ROS)',
         description='Read sensor_msgs/JointState from a rosbag2 bag (folder or .mcap, MCAP '
-                    'storage), run the detector node\'s detection with its parameters, and '
-                    'write the calibrator\'s dataset (JSON Lines) for `prs3-calib solve`.')
+                    "storage), run the detector node's detection with its parameters, and "
+                    "write the calibrator's dataset (JSON Lines) for `prs3-calib solve`.")
     detect.add_argument('bag', metavar='BAG', help='bag folder (metadata.yaml + MCAP) or .mcap')
     detect.add_argument('--out', required=True, metavar='FILE',
                         help='dataset to write (JSON Lines; must not exist unless --append)')
@@ -145,7 +145,7 @@ def add_field_commands(commands):
     verify.add_argument('readings', metavar='READINGS',
                         help='dataset of the new readings (JSON Lines, e.g. from detect)')
     verify.add_argument('--noise', type=_positive('a length in metres'), metavar='STD',
-                        help='readings\' encoder noise std, m (default: the calibration\'s)')
+                        help="readings' encoder noise std, m (default: the calibration's)")
     verify.add_argument('--false-alarm', type=_fraction, default=0.01, metavar='RATE',
                         help='probability of "drifted" for an unchanged robot (default 0.01)')
 
@@ -168,7 +168,7 @@ def add_field_commands(commands):
                       help='choose among the releases of this plan YAML (default: a lattice '
                            'of feasible releases, slower)')
     plan.add_argument('--noise', type=_positive('a length in metres'), metavar='STD',
-                      help='readings\' encoder noise std, m (default: the calibration\'s)')
+                      help="readings' encoder noise std, m (default: the calibration's)")
     plan.add_argument('--false-alarm', type=_fraction, default=0.01, metavar='RATE',
                       help='false-alarm rate of the test (default 0.01)')
     plan.add_argument('--power', type=_power, default=0.99, metavar='P',

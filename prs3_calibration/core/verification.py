@@ -86,7 +86,7 @@ def checked_covariance(covariance):
 
 def _checked_noise(noise_std):
     if noise_std is None or not (math.isfinite(noise_std) and noise_std > 0.0):
-        raise VerificationError(f'the readings\' noise std must be > 0 m, got {noise_std!r}')
+        raise VerificationError(f"the readings' noise std must be > 0 m, got {noise_std!r}")
     return float(noise_std)
 
 
@@ -216,7 +216,7 @@ def verify(params, covariance, readings, noise_std, false_alarm_rate=DEFAULT_FAL
                                           covariance)
     except ValueError as error:       # KinematicsError: a reading the model cannot produce
         raise VerificationError(f'the calibrated model has no singular reading for some '
-                                f'readings\' locked values: {error}') from None
+                                f"readings' locked values: {error}") from None
     count = len(readings)
     solved = np.linalg.solve(s, np.column_stack([whitened, jac]))
     s_inv_r, s_inv_j = solved[:, 0], solved[:, 1:]
@@ -286,8 +286,10 @@ def reference_changes(params=None):
 
 def pose_changes(params, drift, space=None, names=PARAMETER_NAMES):
     """
-    Return {label: dk (12,)}: each parameter in `names` alone, changed so that the RMS platform
-    position error over the working space is `drift` (m).
+    Return {label: dk (12,)}: each parameter of `names` alone, moving the platform by `drift`.
+
+    Each change is sized so that the RMS platform position error over the working space
+    (`space`, default 200 random configurations) is `drift` (m).
     """
     from prs3_calibration.core.planning import workspace
 
@@ -309,9 +311,11 @@ def pose_changes(params, drift, space=None, names=PARAMETER_NAMES):
 @dataclass(frozen=True)
 class VerificationPlan:
     """
-    A proposed verification: `plan` (releases, in an easy order), `false_alarm_rate`, and for
-    each change to detect (label -> dk) its `detection` probability and `noncentrality`.
-    `reached` says whether every change is detected with at least the asked probability.
+    A proposed verification plan with the detection probability of each change.
+
+    `plan` (releases, in an easy order), `false_alarm_rate`, and for each change to detect
+    (label -> dk) its `detection` probability and `noncentrality`. `reached` says whether every
+    change is detected with at least the asked probability.
     """
 
     plan: Plan

@@ -33,6 +33,7 @@ schema with its dependencies, CDR messages, the channel's offered QoS and type h
 from dataclasses import dataclass, field
 import os
 from pathlib import Path
+import struct
 
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, SeekingReader
@@ -43,6 +44,10 @@ import numpy as np
 from prs3_calibration.detection.stream import DEFAULT_JOINT_NAMES, JointStateStream
 from prs3_calibration.service.dataset import checked_reading
 import yaml
+from zstandard import ZstdError
+
+#: What the mcap reader raises where a record is cut short or damaged.
+_DAMAGED_FILE_ERRORS = (McapError, EOFError, ValueError, struct.error, ZstdError)
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 DEFAULT_TOPIC = '/joint_states'
@@ -75,6 +80,8 @@ OFFERED_QOS = [{
     'liveliness': 'automatic', 'liveliness_lease_duration': dict(_INFINITE),
     'avoid_ros_namespace_conventions': False}]
 METADATA_VERSION = 9
+#: MCAP chunk size (bytes) of written bags: what the rosbag2 MCAP plugin uses by default.
+CHUNK_SIZE = 768 * 1024
 #: Bytes between progress reports when reading.
 PROGRESS_STEP = 1 << 20
 
@@ -239,11 +246,10 @@ def detect_bag(path, topic=DEFAULT_TOPIC, joint_names=DEFAULT_JOINT_NAMES, setti
                     if progress is not None and handle.tell() >= next_report:
                         next_report = handle.tell() + PROGRESS_STEP
                         progress(min(1.0, (done + handle.tell()) / total))
-            except (McapError, EOFError, ValueError) as error:
+            except _DAMAGED_FILE_ERRORS as error:
                 if isinstance(error, BagError):
                     raise
-                # The mcap reader raises these (or struct/zstd errors as ValueError) where a
-                # record is cut short or damaged: keep what was found before it.
+                # Keep what was found before the damage.
                 result.complete = False
                 result.problem = (f'{file} is cut short or damaged after '
                                   f'{result.messages} {topic} messages ({type(error).__name__}: '
@@ -281,11 +287,12 @@ class JointStateBagWriter:
 
     Use as a context manager: ``with JointStateBagWriter(folder) as bag: bag.write(...)``;
     the MCAP summary and ``metadata.yaml`` are written on close. The folder must not exist
-    (as with ``ros2 bag record``). `joint_names` are the message's names; `topic` the topic.
+    (as with ``ros2 bag record``). `joint_names` are the message's names; `topic` the topic;
+    `chunk_size` (bytes) of the MCAP chunks (a file cut short keeps its complete chunks).
     """
 
     def __init__(self, folder, joint_names=DEFAULT_JOINT_NAMES, topic=DEFAULT_TOPIC,
-                 frame_id=''):
+                 frame_id='', chunk_size=CHUNK_SIZE):
         self.folder = Path(folder)
         if self.folder.exists():
             raise BagError(f'{self.folder} already exists: give a new bag folder')
@@ -298,8 +305,9 @@ class JointStateBagWriter:
         self.last_ns = None
         self.folder.mkdir(parents=True)
         self._handle = open(self.file, 'wb')
-        # As rosbag2's MCAP plugin: chunked, uncompressed by default; zstd keeps sims small.
-        self._writer = Writer(self._handle, compression=CompressionType.ZSTD)
+        # As the rosbag2 MCAP plugin writes by default: chunked, uncompressed.
+        self._writer = Writer(self._handle, chunk_size=chunk_size,
+                              compression=CompressionType.NONE)
         self._writer.start(profile='ros2', library='prs3_calibration')
         schema = self._writer.register_schema(JOINT_STATE_TYPE, SchemaEncoding.ROS2,
                                               JOINT_STATE_DEFINITION.encode())

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.verification import (
-    checked_covariance, DEFAULT_FALSE_ALARM_RATE, verify, VerificationError)
+    checked_covariance, DEFAULT_FALSE_ALARM_RATE, VerificationError, verify)
 import yaml
 
 
@@ -82,7 +82,7 @@ def verification_noise(calibration, noise_std=None):
     if calibration.noise_std is None:
         raise VerificationError(
             f'the encoder noise is unknown: {calibration.source} was calibrated without one; '
-            'give the readings\' noise std (m), e.g. --noise 1e-6')
+            "give the readings' noise std (m), e.g. --noise 1e-6")
     return calibration.noise_std
 
 
