@@ -96,9 +96,9 @@ def _checked_rate(false_alarm_rate):
     return float(false_alarm_rate)
 
 
-def _system(params, released, q_locked, measured, noise_std, covariance):
+def _system(params, released, q_locked, measured, noise_std, covariance, warm=None):
     """Return (whitened residual r (m,), whitened J (m, 12), S (m, m), scale (m,) m)."""
-    folds = solve_folds(params, released, q_locked)
+    folds = solve_folds(params, released, q_locked, warm=warm)
     measured = folds.q_star if measured is None else measured
     residual, jac = observation_system(params.as_vector(), folds, measured, noise_std, {}, ())
     scale = noise_std * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
@@ -185,14 +185,16 @@ class VerificationResult:
 
 
 def verify(params, covariance, readings, noise_std, false_alarm_rate=DEFAULT_FALSE_ALARM_RATE,
-           space=None):
+           space=None, warm=None):
     """
     Test whether `readings` still agree with the calibration (`params`, `covariance`).
 
     `params` KinematicParameters; `covariance` (12, 12) of the calibration (m, rad; zeros for
     held parameters); `readings` :class:`Reading` items (or (released, q) pairs / dicts);
     `noise_std` the readings' encoder noise (m); `space` a planning Workspace for the pose
-    figures (default: 200 random configurations of `params`). Returns
+    figures (default: 200 random configurations of `params`); `warm` the Folds of the same
+    releases (e.g. at the planned locked readings) to start the fold solves from, for repeated
+    verifications. Returns
     :class:`VerificationResult`; raises VerificationError on unusable inputs.
     """
     from prs3_calibration.core.planning import workspace
@@ -213,7 +215,7 @@ def verify(params, covariance, readings, noise_std, false_alarm_rate=DEFAULT_FAL
     measured = np.array([r.value for r in readings])
     try:
         whitened, jac, s, scale = _system(params, released, q_locked, measured, noise_std,
-                                          covariance)
+                                          covariance, warm)
     except ValueError as error:       # KinematicsError: a reading the model cannot produce
         raise VerificationError(f'the calibrated model has no singular reading for some '
                                 f"readings' locked values: {error}") from None
@@ -342,20 +344,22 @@ def _greedy_picks(rows, covariance, shifts, max_releases, enough):
     Return candidate indices picked one by one to raise the smallest non-centrality.
 
     Adding candidate c to picks P raises each d^T S^-1 d by (d_c - b^T S_P^-1 d_P)^2 / schur_c
-    (b = S[P, c], schur_c = S[c, c] - b^T S_P^-1 b): the block inverse, for all c at once.
+    (b = S[P, c], schur_c = S[c, c] - b^T S_P^-1 b): the block inverse, for all c at once. A
+    candidate may repeat: its repeated reading has fresh noise, so S gains a unit diagonal.
     `enough(count, smallest)` ends the search early.
     """
-    full = np.eye(len(rows)) + rows @ covariance @ rows.T
+    # Calibration part only: each new reading adds its own unit noise variance.
+    shared = rows @ covariance @ rows.T
     picks, current = [], np.zeros(shifts.shape[1])
     for count in range(1, max_releases + 1):
         if picks:
-            s_p = full[np.ix_(picks, picks)]
-            b = full[picks, :]                                       # (p, C)
+            s_p = shared[np.ix_(picks, picks)] + np.eye(len(picks))
+            b = shared[picks, :]                                     # (p, C)
             u = np.linalg.solve(s_p, b)
-            schur = np.diag(full) - np.einsum('pc,pc->c', b, u)
+            schur = 1.0 + np.diag(shared) - np.einsum('pc,pc->c', b, u)
             innovation = shifts - u.T @ shifts[picks]                # (C, K)
         else:
-            schur, innovation = np.diag(full), shifts
+            schur, innovation = 1.0 + np.diag(shared), shifts
         smallest = np.min(current + innovation ** 2 / schur[:, None], axis=1)
         best = int(np.argmax(smallest))
         picks.append(best)
