@@ -79,7 +79,9 @@ def checked_covariance(covariance):
         raise VerificationError('covariance has non-finite entries: the calibration was '
                                 'rank-deficient, so it cannot be verified (calibrate again with '
                                 'an absolute reference)')
-    if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=0.0):
+    # Inverses are symmetric only to rounding: compare against the largest entry.
+    if np.max(np.abs(matrix - matrix.T), initial=0.0) > 1e-9 * np.max(np.abs(matrix),
+                                                                      initial=0.0):
         raise VerificationError('covariance must be symmetric')
     return 0.5 * (matrix + matrix.T)
 
