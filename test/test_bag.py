@@ -252,10 +252,15 @@ def test_stamps_going_back_stop_the_run_keeping_the_readings_before(
     before = [r for r in full if r.stamp[0] * 10 ** 9 + r.stamp[1] < stamps[cut]]
     assert 0 < len(before) < len(full)
     assert [r.key for r in result.readings] == [r.key for r in before]
-    # Dropping them as the node does goes on (the restamped half is all dropped).
-    dropped = detect_bag(folder, '/joint_states', *settings, drop_bad_stamps=True)
-    assert dropped.complete and [r.key for r in dropped.readings] == [r.key for r in before]
-    assert any('does not increase' in note for note in dropped.notes)
+    # Going on as the node does: the same readings as the node's stream fed directly (the
+    # detector starts a new stream at the jump back, so the second half is detected again).
+    going = detect_bag(folder, '/joint_states', *settings, keep_going=True)
+    stream = JointStateStream(settings[0], **settings[1])
+    direct = [reading for stamp, position in zip(restamped.tolist(), q.tolist())
+              for reading in stream.feed(*divmod(stamp, 1_000_000_000), settings[0], position)]
+    assert going.complete and len(going.readings) > len(before)
+    assert [r.key for r in going.readings] == [(d.stamp, d.released, d.q) for d in direct]
+    assert any('stamps not increasing' in note for note in going.notes)
 
 
 def test_a_cut_short_file_keeps_the_readings_found_before_the_cut(tmp_path, recorded,

@@ -111,8 +111,8 @@ def add_field_commands(commands):
     detect.add_argument('--params', metavar='FILE',
                         help='detector parameter file (default: the installed '
                              'config/detector.yaml, as the node uses)')
-    detect.add_argument('--drop-bad-stamps', action='store_true',
-                        help='drop messages whose header stamp does not increase, as the node '
+    detect.add_argument('--keep-going', action='store_true',
+                        help='on header stamps that do not increase, go on as the detector node '
                              'does, instead of stopping there')
     detect.add_argument('--quiet', action='store_true', help='no progress on stderr')
 
@@ -214,7 +214,7 @@ def run_detect(args):
           f'parameters from {params}', flush=True)
     result = detect_bag(args.bag, args.topic, joint_names, settings,
                         progress=None if args.quiet else _progress_bar('reading'),
-                        drop_bad_stamps=args.drop_bad_stamps)
+                        keep_going=args.keep_going)
     dataset = ReadingDataset(out)
     added = sum(dataset.add(reading) for reading in result.readings)
     print(result.stream.summary())

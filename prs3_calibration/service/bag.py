@@ -171,14 +171,15 @@ def _stamp_text(stamp):
 
 
 def detect_bag(path, topic=DEFAULT_TOPIC, joint_names=DEFAULT_JOINT_NAMES, settings=None,
-               progress=None, drop_bad_stamps=False):
+               progress=None, keep_going=False):
     """
     Detect the singular readings in a bag's joint states, as the detector node would.
 
     `topic` the JointState topic (a leading '/' is added when missing); `joint_names` and
     `settings` (SingularityDetector keywords) as the node's parameters; `progress(fraction)`
     is called as the files are read (0 to 1, by bytes). Header stamps that do not increase
-    stop the run unless `drop_bad_stamps`, which drops those messages as the node does.
+    stop the run unless `keep_going`: then they go to the detector as in the node (a small
+    step back is dropped, a jump back beyond its restart_interval starts a new stream).
     Returns :class:`BagDetection`; raises BagError when the bag cannot be read at all, has no
     such topic or the topic carries another type.
     """
@@ -226,18 +227,17 @@ def detect_bag(path, topic=DEFAULT_TOPIC, joint_names=DEFAULT_JOINT_NAMES, setti
                         text = (f'message {result.messages} on {topic} in {file.name} has header '
                                 f'stamp {_stamp_text(stamp)}, not after the previous '
                                 f'{_stamp_text(previous)}')
-                        if not drop_bad_stamps:
+                        if not keep_going:
                             result.complete = False
                             result.problem = (
                                 f'{text}: the stamps are not monotonic (two runs in one bag, a '
                                 'clock reset, or several publishers?); stopped there. Use '
-                                '--drop-bad-stamps to drop such messages as the detector node '
-                                'does')
+                                '--keep-going to handle them as the detector node does')
                             return _finish(result, progress)
-                        if not any(note.startswith('dropped') for note in result.notes):
-                            result.notes.append(f'dropped messages whose header stamp does not '
-                                                f'increase, first: {text}')
-                    if stamp != (0, 0) and (previous is None or stamp > previous):
+                        if not any(note.startswith('stamps') for note in result.notes):
+                            result.notes.append(f'stamps not increasing, handled as the '
+                                                f'detector node does; first: {text}')
+                    if stamp != (0, 0):
                         previous = stamp
                     for reading in stream.feed(stamp[0], stamp[1], msg.name, msg.position):
                         result.readings.append(checked_reading(
