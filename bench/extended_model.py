@@ -25,7 +25,8 @@ nominal robot:
   the same encoder readings, spherical-joint centroid, after the best rigid motion);
 - extended model, 1 um Gaussian noise on every encoder: gauge-aligned RMS, and its ratio to
   predict_accuracy's gauge-aligned figure;
-- 12-parameter model (all 12 free), noise-free: gauge-aligned RMS on the same robot.
+- 12-parameter model (all 12 free) on the same noisy readings: gauge-aligned RMS, and
+  whether its adequacy test (chi-square at the given noise) flags it as not fitting.
 
 Speed: batched cold folds against tracing each release (same process), and the time of one
 extended calibration from nominal on the plan's 150 readings.
@@ -137,26 +138,29 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed + 1)
     rows = {}
     print(f'{"robot":28s} {"ext clean max":>14s} {"ext 1um RMS":>12s} {"ratio":>6s} '
-          f'{"12-par RMS":>11s}')
+          f'{"12-par RMS":>11s} 12-par adequacy')
     for label, truth in cases:
         q = test_readings(truth, count=100 if args.quick else 300)
         clean = calibrate(readings_of(truth, plan), nominal, model='extended', noise_std=NOISE)
-        noisy = calibrate(readings_of(truth, plan, NOISE, rng), nominal, model='extended',
-                          noise_std=NOISE)
-        twelve = calibrate(readings_of(truth, plan), nominal, noise_std=NOISE)
+        noisy_readings = readings_of(truth, plan, NOISE, rng)
+        noisy = calibrate(noisy_readings, nominal, model='extended', noise_std=NOISE)
+        twelve = calibrate(noisy_readings, nominal, noise_std=NOISE)
         e_clean = aligned_error(clean.parameters, truth, q)[1]
         e_noisy = aligned_error(noisy.parameters, truth, q)[0]
         e_twelve = aligned_error(twelve.parameters, truth, q)[0]
-        rows.setdefault(label, []).append((e_clean, e_noisy, e_twelve))
+        flagged = twelve.adequate is False
+        rows.setdefault(label, []).append((e_clean, e_noisy, e_twelve, flagged))
         print(f'{label:28s} {e_clean:14.1e} {e_noisy * 1e6:9.2f} um {e_noisy / predicted:6.2f} '
-              f'{e_twelve * 1e6:8.2f} um')
+              f'{e_twelve * 1e6:8.2f} um {"inadequate" if flagged else "adequate"} '
+              f'(extended: {"adequate" if noisy.adequate else "inadequate"})')
     print('summary per scale (median / worst):')
     for label, values in rows.items():
-        clean, noisy, twelve = zip(*values)
+        clean, noisy, twelve, flagged = zip(*values)
         print(f'  {label:28s} clean max {max(clean):.1e} m; 1 um noise '
               f'{statistics.median(noisy) * 1e6:.2f} / {max(noisy) * 1e6:.2f} um (ratio to '
               f'predicted {statistics.median(noisy) / predicted:.2f}); 12-parameter '
-              f'{statistics.median(twelve) * 1e6:.1f} / {max(twelve) * 1e6:.1f} um')
+              f'{statistics.median(twelve) * 1e6:.1f} / {max(twelve) * 1e6:.1f} um, flagged '
+              f'inadequate {sum(flagged)} of {len(flagged)}')
 
 
 if __name__ == '__main__':
