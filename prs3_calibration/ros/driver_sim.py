@@ -51,6 +51,7 @@ import sys
 import time
 
 import numpy as np
+from prs3_calibration.core.extended_model import load_parameters
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.simulation.plan_run import simulate_plan
@@ -117,7 +118,7 @@ def _number(name, value, low, low_open=False, unit=''):
 class Settings:
     """The node's validated parameters (metres, seconds, kilograms, hertz)."""
 
-    robot: KinematicParameters
+    robot: object   # KinematicParameters or ExtendedParameters (the true robot)
     robot_file: str
     plan: Plan
     plan_file: str
@@ -218,7 +219,7 @@ def read_settings(node):
     robot_file = _resolve_file('robot_file', values['robot_file'], 'simulated_robot.yaml')
     plan_file = _resolve_file('plan_file', values['plan_file'], 'demo_plan.yaml')
     try:
-        robot = KinematicParameters.from_yaml(robot_file)
+        robot = load_parameters(robot_file)
     except ValueError as error:
         raise ParameterError(f'robot_file: {error}') from None
     try:

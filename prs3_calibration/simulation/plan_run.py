@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 from prs3_calibration.core.kinematics import KinematicsError
-from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.models import model_named
 from prs3_calibration.core.singularity import LOCKED_JOINTS
 from prs3_calibration.simulation.simulator import (
     check_encoder, check_rate, encoder_readings, ReleasePhysics, simulate_release)
@@ -88,9 +88,9 @@ class Segment:
     error: str = ''
 
 
-def _simulate_release_of_vector(vector, *arguments, **keywords):
-    """Run simulate_release for the robot of a parameter vector (for worker processes)."""
-    return simulate_release(KinematicParameters.from_vector(vector), *arguments, **keywords)
+def _simulate_release_of_vector(model_name, vector, *arguments, **keywords):
+    """Run simulate_release for the robot of a model's parameter vector (worker processes)."""
+    return simulate_release(model_named(model_name).parameters(vector), *arguments, **keywords)
 
 
 def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
@@ -127,9 +127,9 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
                         encoder_noise_std=encoder_noise_std, seed=release_seeds[index])
         if executor is None:
             return arguments, keywords
-        # KinematicParameters does not pickle: send its vector to the other process.
-        return executor.submit(_simulate_release_of_vector, robot.as_vector(), *arguments[1:],
-                               **keywords)
+        # Parameter objects do not pickle: send the model's name and vector to the other process.
+        return executor.submit(_simulate_release_of_vector, robot.model.name, robot.as_vector(),
+                               *arguments[1:], **keywords)
 
     ahead = {}
     pose = None if initial is None else np.asarray(initial, dtype=float).reshape(3)

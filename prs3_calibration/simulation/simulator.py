@@ -73,7 +73,6 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 from scipy.optimize import brentq
 
-_EZ = np.array([0.0, 0.0, 1.0])
 _MINOR_COLUMNS = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
 _MINOR_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
 #: Smallest c . (unit tangent) accepted for the curve parameter sigma (regularity margin).
@@ -355,8 +354,9 @@ class _ReleaseCurve:
         yp = t / alignment[..., None]
         leg = terms.leg_dir
         lam = y[..., :3]
-        second = self.geom.leg_length[:, None] * (np.cos(lam)[..., None] * self.geom.radial
-                                                  - np.sin(lam)[..., None] * _EZ)
+        # d^2 S_i / dlam_i^2 on the joint circle, for either kinematic model.
+        second = -self.geom.leg_length[:, None] * (np.cos(lam)[..., None] * self.geom.e1
+                                                   + np.sin(lam)[..., None] * self.geom.e2)
         w = leg * yp[..., :3, None]
         w[..., self.released, :] += self.rail * (self.scale * yp[..., 3, None])
         de = np.einsum('km,...mx->...kx', PAIR_SIGNS, w)
@@ -376,7 +376,7 @@ class _ReleaseCurve:
 def _mechanics(curve, physics, data):
     """Return M, M', V, V', V'', q', q'' (each (N,)) from curve derivative `data`."""
     m, m_s, g = physics.platform_mass, physics.slider_mass, physics.gravity
-    scale, sin_gamma = curve.scale, math.sin(curve.geom.gamma[curve.released])
+    scale, sin_gamma = curve.scale, curve.rail[2]   # the rail's rise per unit of travel
     w, acc, yp, ypp = data['w'], data['acc'], data['yp'], data['ypp']
     qp, qpp = scale * yp[..., 3], scale * ypp[..., 3]
     mass = m / 3.0 * np.einsum('...mx,...mx->...', w, w) + m_s * qp ** 2
@@ -605,7 +605,7 @@ def _check_release(released, q_locked, start, physics):
 def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resolution=0.0,
                      encoder_noise_std=0.0, seed=None, start=None, **physics):
     """
-    Simulate one release of `robot` (the true KinematicParameters) under gravity.
+    Simulate one release of `robot` (the true parameters, of either kinematic model) under gravity.
 
     `released` in {0, 1, 2}; `q_locked` the two locked readings (m) in increasing joint order;
     `start` the released joint's reading at the release (m; default their mean); `rate_hz` the
