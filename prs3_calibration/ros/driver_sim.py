@@ -51,6 +51,7 @@ import sys
 import time
 
 import numpy as np
+from prs3_calibration.core.extended_model import load_parameters
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.ros.interface import (
@@ -96,7 +97,7 @@ def _package_config(name):
 class Settings:
     """The node's validated parameters (metres, seconds, kilograms, hertz)."""
 
-    robot: KinematicParameters
+    robot: object   # KinematicParameters or ExtendedParameters (the true robot)
     robot_file: str
     plan: Plan
     plan_file: str
@@ -195,7 +196,7 @@ def read_settings(node):
                                 if name not in ('hold_before', 'hold_after')})
     robot_file, plan_file = values['robot_file'], values['plan_file']
     try:
-        robot = KinematicParameters.from_yaml(robot_file)
+        robot = load_parameters(robot_file)
     except ValueError as error:
         raise ParameterError(f'robot_file: {error}') from None
     try:
