@@ -353,10 +353,7 @@ class _ReleaseCurve:
         alignment = np.abs(alignment)
         yp = t / alignment[..., None]
         leg = terms.leg_dir
-        lam = y[..., :3]
-        # d^2 S_i / dlam_i^2 on the joint circle, for either kinematic model.
-        second = -self.geom.leg_length[:, None] * (np.cos(lam)[..., None] * self.geom.e1
-                                                   + np.sin(lam)[..., None] * self.geom.e2)
+        second = terms.leg_second   # d^2 S_i / dlam_i^2, for either kinematic model
         w = leg * yp[..., :3, None]
         w[..., self.released, :] += self.rail * (self.scale * yp[..., 3, None])
         de = np.einsum('km,...mx->...kx', PAIR_SIGNS, w)
