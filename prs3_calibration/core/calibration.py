@@ -421,7 +421,7 @@ def _reference(fixed, priors, references, height_prior_std):
                 'value, which no measurement established: it is known only as well as the '
                 'initial parameters are', False)
     if height_prior_std is not None:
-        return ('held', f'absolute height known only to the initial parameters\' tolerance '
+        return ('held', 'absolute height known only to the tolerance of the initial parameters '
                 f'({height_prior_std * 1e3:.3g} mm): the common d0 is held at its initial '
                 'value and that tolerance is added to the covariance', True)
     return ('none', 'absolute height not fixed: the common d0 shift is only weakly determined '
@@ -783,7 +783,7 @@ def _verdict(solution, problem, kept, rank_deficient, condition, weak, excluded,
             f'the model does not fit the readings: RMS weighted residual {ratio:.3g}x the '
             f"readings' precision ({context.precision_source}; chi-square p-value "
             f'{p_value:.2g} < {ADEQUACY_SIGNIFICANCE:g}): the robot has errors the '
-            + ("12-parameter model cannot represent; try the extended model "
+            + ('12-parameter model cannot represent; try the extended model '
                "(model='extended')" if problem.model.name == '12' else
                'extended model cannot represent; check the robot for errors beyond it')
             + (f', or free a held parameter ({", ".join(context.fixed)})'
@@ -793,7 +793,7 @@ def _verdict(solution, problem, kept, rank_deficient, condition, weak, excluded,
             f'RMS residual {rms * 1e6:.4g} um exceeds {RESIDUAL_CEILING * 1e6:g} um, more than '
             'singular readings of a robot the model represents carry (reading precision '
             'unknown): the readings contain gross errors or the robot has errors the model '
-            "cannot represent; give noise_std or per-reading std to test the model, try the "
+            'cannot represent; give noise_std or per-reading std to test the model, try the '
             "extended model (model='extended')"
             + (f', or free a held parameter ({", ".join(context.fixed)})'
                if context.fixed else '') + aside)
