@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SingularReading.msg"
   "msg/CalibrationProgress.msg"
   "srv/Calibrate.srv"
+  "srv/Verify.srv"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

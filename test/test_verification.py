@@ -228,3 +228,38 @@ def test_solve_writes_the_covariance_that_verify_reads(tmp_path):
     std = np.array(yaml.safe_load(out.read_text())['std_dev']['l'])
     np.testing.assert_allclose(np.sqrt(np.diag(calibration.covariance))[3:6], std, rtol=1e-12)
     assert calibration.noise_std == 1e-6
+
+
+def test_calibrator_verify_service_tests_readings_without_storing_them(
+        setting, tmp_path, ros_node, ros_processes):
+    from prs3_calibration_msgs.msg import SingularReading
+    from prs3_calibration_msgs.srv import Verify
+    from ros_harness import call_service, wait_for_service
+
+    robot, covariance, candidates, _ = setting
+    output = calibrated_yaml(tmp_path / 'calibrated.yaml', robot, covariance)
+    dataset = tmp_path / 'readings.jsonl'
+    ros_processes.start('calibrator', '--ros-args', '-p', f'dataset_file:={dataset}',
+                        '-p', f'output_file:={output}', '-p', 'noise_std:=1e-6',
+                        name='calibrator')
+    client = wait_for_service(ros_node, Verify, 'verify', 20.0)
+
+    def request(robot_now, released=None):
+        readings = []
+        for reading in exact(robot_now, candidates):
+            msg = SingularReading(released_joint=reading.released,
+                                  position=[float(v) for v in reading.q])
+            msg.header.stamp.sec = 7
+            readings.append(msg)
+        if released is not None:
+            readings[0].released_joint = released
+        return call_service(ros_node, client, Verify.Request(readings=readings), 30.0)
+
+    valid = request(robot)
+    assert valid.success and not valid.drifted and 'still valid' in valid.message
+    moved = request(changed(robot, 'l3', 20e-6))
+    assert moved.success and moved.drifted and moved.statistic > moved.threshold
+    assert len(moved.likely_parameters) == 3 and moved.position_shift > 0.0
+    bad = request(robot, released=5)
+    assert not bad.success and 'readings[0]' in bad.message and 'released_joint' in bad.message
+    assert not dataset.exists() or dataset.read_text() == ''

@@ -23,6 +23,7 @@ simulated plan run as a bag; ``verify`` tests new readings against a calibrated 
 
 import argparse
 import math
+import os
 import sys
 
 from prs3_calibration.core.model import ANGLE_PARAMETERS, PARAMETER_NAMES
@@ -258,6 +259,9 @@ def run_verify(args):
     from prs3_calibration.service.verify import load_calibration, run_verification
 
     calibration = load_calibration(args.calibration)
+    if not os.path.isfile(args.readings):
+        raise FieldCommandError(f'{args.readings} does not exist (expected a JSON Lines '
+                                'dataset, e.g. written by prs3-calib detect)')
     dataset = ReadingDataset(args.readings, repair=False)
     if not len(dataset):
         raise FieldCommandError(f'{args.readings} holds no readings')

@@ -49,7 +49,7 @@ from prs3_calibration.service.solve import (
     checked_fixed, DEFAULT_MAX_ITERATIONS, solve, solve_settings, write_calibrated_yaml)
 from prs3_calibration_msgs.msg import CalibrationProgress, SingularReading
 from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg
-from prs3_calibration_msgs.srv import Calibrate
+from prs3_calibration_msgs.srv import Calibrate, Verify
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
@@ -194,6 +194,8 @@ class CalibratorNode(Node):
             callback_group=ReentrantCallbackGroup())
         self._clear_service = self.create_service(
             Trigger, CLEAR_READINGS_SERVICE, self._on_clear, callback_group=collect_group)
+        self._verify_service = self.create_service(
+            Verify, 'verify', self._on_verify, callback_group=ReentrantCallbackGroup())
         accept_run_time_changes(self, PARAMETERS, self._on_set_parameters)
         self.get_logger().info(
             f'collecting singular readings on {self._readings_sub.topic_name} into '
@@ -426,6 +428,34 @@ class CalibratorNode(Node):
         self.publish_progress(CalibrationProgress.SUCCEEDED, result.iterations, cost,
                               result.rms_residual, message, readings=result.readings_used)
         return self._answer(response, True, message, result)
+
+    def _on_verify(self, request, response):
+        """Test the request's readings against output_file; they are not stored."""
+        from prs3_calibration.service.verify import VerificationError, verify_file
+
+        try:
+            result = verify_file(
+                self.output_file, [(r.released_joint, r.position) for r in request.readings],
+                request.noise_std, request.false_alarm_rate)
+        except VerificationError as error:
+            response.success, response.message = False, f'verification not run: {error}'
+            self.get_logger().error(response.message)
+            return response
+        except Exception as error:   # a bug must not kill the node: answer and log it
+            self.get_logger().error('verification crashed:\n' + traceback.format_exc())
+            response.success = False
+            response.message = f'internal error: {type(error).__name__}: {error}'
+            return response
+        response.success, response.drifted, response.message = True, result.drifted, \
+            result.message
+        response.statistic, response.threshold = result.statistic, result.threshold
+        response.p_value, response.position_shift = result.p_value, result.position_shift
+        response.likely_parameters = [c.name for c in result.candidates[:3]]
+        response.likely_changes = [c.change for c in result.candidates[:3]]
+        (self.get_logger().warning if result.drifted else self.get_logger().info)(
+            f'verification of {len(request.readings)} readings against {self.output_file}: '
+            f'{result.message}')
+        return response
 
     def _on_iteration(self, iteration, weighted_cost, rms):
         if self.stopping.is_set():

@@ -23,6 +23,7 @@ against them. The readings of a verification are never added to a calibration da
 
 from dataclasses import dataclass
 import math
+from pathlib import Path
 
 import numpy as np
 from prs3_calibration.core.model import KinematicParameters
@@ -97,3 +98,28 @@ def run_verification(calibration, readings, noise_std=None,
     readings = [r.reading() if hasattr(r, 'reading') else r for r in readings]
     return verify(calibration.parameters, calibration.covariance, readings,
                   verification_noise(calibration, noise_std), false_alarm_rate)
+
+
+def verify_file(calibrated_file, readings, noise_std=0.0, false_alarm_rate=0.0):
+    """
+    Verify (released, position) pairs against a calibrated YAML, as the calibrator's service.
+
+    `noise_std` 0 means the calibration's, `false_alarm_rate` 0 the default. Each reading is
+    checked like a dataset line. Returns the VerificationResult; raises VerificationError
+    (also for a bad reading, naming its index and field).
+    """
+    from prs3_calibration.service.dataset import checked_reading
+
+    if not calibrated_file:
+        raise VerificationError('no calibration to verify: the calibrator has no output_file')
+    if not Path(calibrated_file).is_file():
+        raise VerificationError(f'no calibration to verify: {calibrated_file} does not exist '
+                                '(calibrate first)')
+    checked = []
+    for index, (released, position) in enumerate(readings):
+        try:
+            checked.append(checked_reading(int(released), list(position)))
+        except ValueError as error:
+            raise VerificationError(f'readings[{index}]: {error}') from None
+    return run_verification(load_calibration(calibrated_file), checked, noise_std or None,
+                            false_alarm_rate or DEFAULT_FALSE_ALARM_RATE)
