@@ -242,7 +242,8 @@ def test_calibrator_verify_service_tests_readings_without_storing_them(
     ros_processes.start('calibrator', '--ros-args', '-p', f'dataset_file:={dataset}',
                         '-p', f'output_file:={output}', '-p', 'noise_std:=1e-6',
                         name='calibrator')
-    client = wait_for_service(ros_node, Verify, 'verify', 20.0)
+    # A generous wait: a node starts in ~25 s on a loaded 2-core machine.
+    client = wait_for_service(ros_node, Verify, 'verify', 90.0)
 
     def request(robot_now, released=None):
         readings = []
@@ -253,7 +254,7 @@ def test_calibrator_verify_service_tests_readings_without_storing_them(
             readings.append(msg)
         if released is not None:
             readings[0].released_joint = released
-        return call_service(ros_node, client, Verify.Request(readings=readings), 30.0)
+        return call_service(ros_node, client, Verify.Request(readings=readings), 120.0)
 
     valid = request(robot)
     assert valid.success and not valid.drifted and 'still valid' in valid.message

@@ -452,9 +452,13 @@ class CalibratorNode(Node):
         response.p_value, response.position_shift = result.p_value, result.position_shift
         response.likely_parameters = [c.name for c in result.candidates[:3]]
         response.likely_changes = [c.change for c in result.candidates[:3]]
-        (self.get_logger().warning if result.drifted else self.get_logger().info)(
-            f'verification of {len(request.readings)} readings against {self.output_file}: '
-            f'{result.message}')
+        text = (f'verification of {len(request.readings)} readings against '
+                f'{self.output_file}: {result.message}')
+        # rclpy ties a severity to each logging call site: one call per severity.
+        if result.drifted:
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
         return response
 
     def _on_iteration(self, iteration, weighted_cost, rms):
