@@ -186,8 +186,8 @@ def test_node_parameter_file_gives_the_node_defaults(settings):
     from prs3_calibration.ros.detector import DEFAULT_JOINT_NAMES, DETECTOR_PARAMETERS
 
     joint_names, values = settings
-    assert list(joint_names) == DEFAULT_JOINT_NAMES
-    assert values == {name: default for name, (default, _, _) in DETECTOR_PARAMETERS.items()}
+    assert list(joint_names) == list(DEFAULT_JOINT_NAMES)
+    assert values == {spec.name: spec.default for spec in DETECTOR_PARAMETERS}
 
 
 @pytest.mark.parametrize('text, message', [
