@@ -19,6 +19,8 @@ Test the ``prs3-calib`` command line: usage errors, offline solve and plan, and 
 against a calibrator node fed model readings by this test.
 """
 
+import io
+
 import numpy as np
 from prs3_calibration.apps.cli import main
 from prs3_calibration.core.calibration import calibrate
@@ -50,6 +52,7 @@ def dataset(tmp_path):
     (['solve', 'x.jsonl', '--fix', 'd04'], "invalid choice: 'd04'"),
     (['solve', 'x.jsonl', '--noise=-1e-6'], 'must be a finite length >= 0 m'),
     (['plan', '--count', '0', '--out', 'p.yaml'], 'must be >= 1'),
+    (['plan', '--count', '100000', '--out', 'p.yaml'], 'must be <= 1000 releases'),
     (['plan', '--count', '12'], 'the following arguments are required: --out'),
     (['demo', '--time-scale', 'fast'], "expected a number, got 'fast'"),
     (['demo', '--noise', 'big'], "expected a length in metres, got 'big'"),
@@ -169,3 +172,52 @@ def test_calibrate_and_watch_talk_to_the_node(ros_processes, ros_node, tmp_path)
     assert '[RUNNING] readings 48, iteration 1,' in watched
     assert '[SUCCEEDED] readings 48' in watched
     assert node.poll() is None
+
+
+@pytest.mark.parametrize('command', [
+    lambda out, data: ['solve', str(data), '--out', out],
+    lambda out, data: ['plan', '--count', '48', '--out', out],
+])
+@pytest.mark.parametrize('make_out', [
+    lambda tmp: str(tmp / 'no_such_dir' / 'out.yaml'),
+    lambda tmp: str(tmp),                                 # a directory
+])
+def test_an_unwritable_out_fails_before_the_work(tmp_path, dataset, capsys, command, make_out):
+    out = make_out(tmp_path)
+    assert main(command(out, dataset)) == 1
+    captured = capsys.readouterr()
+    assert ('cannot write' in captured.err or 'is a directory' in captured.err), captured.err
+    assert out in captured.err
+    # Nothing was computed: neither the dataset was read nor the plan search started.
+    assert 'readings from' not in captured.out and 'choosing' not in captured.out
+
+
+def test_a_writable_out_is_only_probed_before_the_work(tmp_path):
+    from prs3_calibration.apps.cli import _check_writable
+
+    target = tmp_path / 'later.yaml'
+    _check_writable(str(target), 'plan file')
+    assert not target.exists()
+
+
+def test_plan_progress_is_shown_on_a_terminal_only():
+    from prs3_calibration.apps.cli import _Progress
+
+    class Terminal(io.StringIO):
+        def __init__(self, tty):
+            super().__init__()
+            self.tty = tty
+
+        def isatty(self):
+            return self.tty
+
+    shown = Terminal(True)
+    progress = _Progress('optimising', shown)
+    for done in range(1, 201):
+        progress(done, 200)
+    lines = shown.getvalue().split('\r')[1:]
+    assert len(lines) == 101                     # once per percent (0 to 100), not per step
+    assert lines[-1] == 'optimising: 100 % (200/200)\n'
+    silent = Terminal(False)
+    _Progress('optimising', silent)(1, 2)
+    assert silent.getvalue() == ''

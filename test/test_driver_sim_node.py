@@ -21,7 +21,9 @@ simulator's ground truth (the singular readings of the simulated robot).
 """
 
 import json
+import os
 from pathlib import Path
+import signal
 import time
 
 import numpy as np
@@ -175,6 +177,7 @@ INVALID_PARAMETERS = [
     ('joint_names:=[a, b]', 'joint_names'),
     ('robot_file:=/no/such/robot.yaml', 'robot_file'),
     ('damping:=heavy', 'damping'),
+    ('damping:=1.0e5', 'damping'),
     ('workers:=9', 'workers'),
     ('min_subscribers:=-1', 'min_subscribers'),
 ]
@@ -189,3 +192,76 @@ def test_invalid_parameters_exit_naming_them(ros_processes):
         output = process.output()
         assert f'invalid parameter: {name}' in output, output
         assert 'Traceback' not in output
+
+
+def child_pids(pid):
+    """Return the ids of the processes whose parent is `pid` (from /proc)."""
+    children = []
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
+def alive(pid):
+    """Return whether process `pid` exists and is not a zombie."""
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def slow_plan_driver(ros_node, ros_processes, tmp_path):
+    """Start a driver whose worker is busy simulating a heavily damped release (~10 s)."""
+    plan = tmp_path / 'slow.yaml'
+    Plan(np.array([0, 1]), np.array([[0.25, 0.25], [0.24, 0.26]])).to_yaml(plan)
+    driver = ros_processes.start('driver_sim', *driver_arguments(
+        f'plan_file:={plan}', 'auto_start:=true', 'start_delay:=0.0', 'damping:=1000.0',
+        'workers:=1'))
+    assert spin_until(ros_node, lambda: 'plan started' in driver.output(), STARTUP_SEC), \
+        ros_processes.report()
+    # A spawned worker first imports the package (seconds under load), then installs its
+    # watch on the node (a SIGALRM handler): wait for that, then it simulates the release.
+    deadline = time.monotonic() + STARTUP_SEC
+    while not any(watching(pid) for pid in child_pids(driver.pid)):
+        assert time.monotonic() < deadline, ros_processes.report()
+        time.sleep(0.1)
+    time.sleep(0.5)
+    assert 'release 1/2' not in driver.output(), 'the release was not slow enough to test'
+    return driver, child_pids(driver.pid)
+
+
+def watching(pid):
+    """Return whether process `pid` catches SIGALRM (a driver worker after its set-up)."""
+    try:
+        status = Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return False
+    caught = int(status.split('SigCgt:')[1].split()[0], 16)
+    return bool(caught & (1 << (signal.SIGALRM - 1)))
+
+
+def test_sigint_stops_the_driver_within_a_second_while_a_release_is_simulated(
+        ros_node, ros_processes, tmp_path):
+    driver, workers = slow_plan_driver(ros_node, ros_processes, tmp_path)
+    sent = time.monotonic()
+    os.kill(driver.pid, signal.SIGINT)
+    assert driver.wait(STARTUP_SEC) == 0, ros_processes.report()
+    assert time.monotonic() - sent < 1.0
+    assert not any(alive(pid) for pid in workers), [
+        Path(f'/proc/{pid}/cmdline').read_bytes() for pid in workers if alive(pid)]
+
+
+def test_no_worker_outlives_a_killed_driver(ros_node, ros_processes, tmp_path):
+    driver, workers = slow_plan_driver(ros_node, ros_processes, tmp_path)
+    os.kill(driver.pid, signal.SIGKILL)
+    driver.wait(STARTUP_SEC)
+    deadline = time.monotonic() + 2.0
+    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(pid) for pid in workers), [
+        Path(f'/proc/{pid}/cmdline').read_bytes() for pid in workers if alive(pid)]

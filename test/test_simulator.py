@@ -30,6 +30,7 @@ from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.singularity import (
     LOCKED_JOINTS, NoSingularityError, singular_reading)
+from prs3_calibration.simulation import simulator
 from prs3_calibration.simulation.plan_run import commanded_move, simulate_plan
 from prs3_calibration.simulation.simulator import (
     encoder_readings, INTEGRATION_RTOL, ReleaseOutcome, simulate_release, SimulationError)
@@ -219,6 +220,17 @@ def test_a_motion_too_slow_for_max_duration_is_stalled_before_the_fold():
     assert rise > 0.0
     assert result.q_true[-1, 1] < singular_reading(NOMINAL, 1, (0.24, 0.26)) - 1e-4
     assert result.end_time == pytest.approx(result.release_time + 0.3)
+
+
+def test_a_motion_too_stiff_to_integrate_is_a_simulation_error_not_a_hang(monkeypatch):
+    # Heavy damping makes the explicit integration's work grow without bound; a small budget
+    # keeps this test quick, the error is the same at the real one.
+    monkeypatch.setattr(simulator, 'MAX_INTEGRATION_EVALUATIONS', 2000)
+    with pytest.raises(SimulationError, match=r'too stiff to integrate within 2000 '
+                                              r'evaluations \(damping 30000 N s/m'):
+        simulate_release(NOMINAL, 0, (0.25, 0.25), damping=3e4)
+    # The default physics stays far inside the budget.
+    assert simulate_release(NOMINAL, 0, (0.25, 0.25)).outcome is ReleaseOutcome.PASSED_FOLD
 
 
 def test_a_joint_limit_before_the_fold_is_reported_as_such():

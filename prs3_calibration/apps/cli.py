@@ -27,6 +27,8 @@ import sys
 from prs3_calibration.core.model import PARAMETER_NAMES
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+#: Most releases `plan` optimises (~0.3 s of CPU a release here, so a few minutes at most).
+MAX_PLAN_COUNT = 1000
 
 
 class CommandError(Exception):
@@ -157,8 +159,8 @@ def build_parser():
         'plan', help='write an optimal measurement plan YAML',
         description='Choose releases that minimise the predicted RMS platform position error '
                     'over the working space (greedy + exchange) and print the prediction.')
-    plan.add_argument('--count', type=_positive_int, default=48, metavar='N',
-                      help='number of releases (default 48)')
+    plan.add_argument('--count', type=_plan_count, default=48, metavar='N',
+                      help=f'number of releases, 1 to {MAX_PLAN_COUNT} (default 48)')
     _add_fix(plan, 'parameters known beforehand (default: d01, the homing reference)')
     plan.add_argument('--noise', type=_length, default=1e-6, metavar='STD',
                       help='encoder noise std the plan is optimised for, m (default 1e-6)')
@@ -166,6 +168,50 @@ def build_parser():
                       help='parameters to plan for (default: config/nominal_robot.yaml)')
     plan.add_argument('--out', metavar='FILE', required=True, help='plan YAML to write')
     return parser
+
+
+def _plan_count(text):
+    value = _positive_int(text)
+    if value > MAX_PLAN_COUNT:
+        raise argparse.ArgumentTypeError(f'must be <= {MAX_PLAN_COUNT} releases (the plan '
+                                         f'search grows with the count), got {value}')
+    return value
+
+
+def _check_writable(path, what):
+    """Raise CommandError now, before any work, if `path` cannot be written."""
+    from pathlib import Path
+
+    target = Path(path)
+    if target.is_dir():
+        raise CommandError(f'{what} {path} is a directory; give a file name')
+    existed = target.exists()
+    try:
+        with open(target, 'a'):
+            pass
+    except OSError as error:
+        raise CommandError(f'cannot write {what} {path}: {error.strerror}') from None
+    if not existed:
+        target.unlink()     # only probed: the file is written when the work is done
+
+
+class _Progress:
+    """A one-line progress display on a terminal (stderr); silent when not a terminal."""
+
+    def __init__(self, label, stream=None):
+        self.label = label
+        self.stream = sys.stderr if stream is None else stream
+        self.shown = -1
+
+    def __call__(self, done, total):
+        if not self.stream.isatty():
+            return
+        percent = int(100 * done / total)
+        if percent != self.shown:
+            self.shown = percent
+            end = '\n' if done >= total else ''
+            self.stream.write(f'\r{self.label}: {percent:3d} % ({done}/{total}){end}')
+            self.stream.flush()
 
 
 def _nominal(path):
@@ -187,6 +233,8 @@ def run_solve(args):
     from prs3_calibration.service.solve import DEFAULT_MAX_ITERATIONS, solve, solve_settings
     from prs3_calibration.service.solve import write_calibrated_yaml
 
+    if args.out:
+        _check_writable(args.out, 'parameters file')
     initial = _nominal(args.nominal)
     try:
         settings = solve_settings(args.fix, args.references, args.noise,
@@ -220,10 +268,12 @@ def run_plan(args):
     noise = args.noise or None
     if noise is None:
         raise CommandError('--noise must be > 0 m to optimise a plan')
+    _check_writable(args.out, 'plan file')
     print(f'choosing {args.count} releases for {params} with {", ".join(fixed)} known, '
           f'{noise:.3g} m encoder noise ...', flush=True)
     try:
-        plan = optimal_plan(params, args.count, noise, fixed=fixed)
+        plan = optimal_plan(params, args.count, noise, fixed=fixed,
+                            progress=_Progress('optimising the plan'))
         prediction = predict_accuracy(plan, params, noise, fixed=fixed)
     except ValueError as error:
         raise CommandError(f'no plan: {error}') from None

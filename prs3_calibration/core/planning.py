@@ -264,7 +264,8 @@ def predict_accuracy(plan, params, noise_std, fixed=(), priors=None, references=
 
 
 def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, references=(),
-                 candidates=None, criterion='pose', space=None, max_exchange_passes=10):
+                 candidates=None, criterion='pose', space=None, max_exchange_passes=10,
+                 progress=None):
     """
     Return a greedy optimal plan of `count` releases chosen from `candidates`.
 
@@ -273,7 +274,9 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
     most increases det(information); exchange passes (Fedorov) then swap picks for better
     candidates until none helps. Candidates may repeat. The search starts from a weak prior
     (VARIATION) so the first picks are defined; the returned plan is sorted by released joint
-    and locked readings, an easy order to run.
+    and locked readings, an easy order to run. `progress(done, total)`, if given, is called
+    after each greedy pick and each exchange slot (total: count * (1 + max_exchange_passes);
+    done reaches total at the end, also when the exchanges stop early).
     """
     if criterion not in ('pose', 'd-optimal'):
         raise ValueError(f"criterion must be 'pose' or 'd-optimal', got {criterion!r}")
@@ -302,16 +305,23 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
         return float(np.trace(weight @ cov)) if criterion == 'pose' else -np.linalg.slogdet(
             np.linalg.inv(cov))[1]
 
+    total, done = count * (1 + max_exchange_passes), 0
     picks = []
     for _ in range(count):
         gain, a, denominator = gains(cov)
         best = int(np.argmax(gain))
         picks.append(best)
         cov = cov - np.outer(a[:, best], a[:, best]) / denominator[best]
+        done += 1
+        if progress is not None:
+            progress(done, total)
     # Exchange passes (Fedorov): swap a pick for a better candidate while the criterion drops.
     for _ in range(max_exchange_passes):
         improved = False
         for slot in range(count):
+            done += 1
+            if progress is not None:
+                progress(done, total)
             row = rows[picks[slot]]
             a_out = cov @ row
             cov_without = cov + np.outer(a_out, a_out) / (1.0 - row @ a_out)
@@ -324,6 +334,8 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
                 picks[slot], cov, improved = best, trial, True
         if not improved:
             break
+    if progress is not None and done < total:
+        progress(total, total)
     picks = sorted(picks, key=lambda i: (candidates.released[i], *candidates.q_locked[i]))
     return candidates.take(picks)
 

@@ -37,6 +37,7 @@ import traceback
 
 from prs3_calibration.core.calibration import CalibrationError
 from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.ros import startup
 from prs3_calibration.service.dataset import (
     checked_reading, DatasetError, DEFAULT_POSITION_LIMITS, ReadingDataset)
 from prs3_calibration.service.paths import config_file
@@ -434,16 +435,16 @@ def main(args=None):
     """Run the calibrator node until SIGINT or SIGTERM; return the exit status."""
     # Own signal handlers: the loop ends with the context still valid, so a running
     # calibration is cancelled and the summary logged before shutdown.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    if not startup.init('calibrator', args, signal_handler_options=SignalHandlerOptions.NO):
+        return startup.USAGE_EXIT
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     try:
         node = CalibratorNode()
-    except ParameterError as error:
-        print(f'calibrator: invalid parameter: {error}', file=sys.stderr)
+    except (ParameterError, *startup.PARAMETER_ERRORS) as error:
         rclpy.try_shutdown()
-        return 2
+        return startup.parameter_failure('calibrator', error)
     # Threads: one for a running calibration, others for readings, refusals and clear.
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)

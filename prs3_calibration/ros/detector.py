@@ -27,6 +27,7 @@ import sys
 
 from builtin_interfaces.msg import Time
 from prs3_calibration.detection.detector import SingularityDetector
+from prs3_calibration.ros import startup
 from prs3_calibration_msgs.msg import SingularReading
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 import rclpy
@@ -317,7 +318,8 @@ def make_executor(node):
 
 def main(args=None):
     """Run the detector node until shutdown (SIGINT or SIGTERM); return the exit status."""
-    rclpy.init(args=args)
+    if not startup.init('detector', args):
+        return startup.USAGE_EXIT
     node = executor = None
     try:
         node = DetectorNode()
@@ -326,9 +328,8 @@ def main(args=None):
         # spin_once in a loop (not spin()) so that SIGTERM's shutdown ends the loop promptly.
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.2)
-    except ParameterError as error:
-        print(f'detector: invalid parameter: {error}', file=sys.stderr)
-        return 2
+    except (ParameterError, *startup.PARAMETER_ERRORS) as error:
+        return startup.parameter_failure('detector', error)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import json
 import math
 import multiprocessing
+import os
 from pathlib import Path
 import signal
 import sys
@@ -53,6 +54,7 @@ import time
 import numpy as np
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.ros import startup
 from prs3_calibration.simulation.plan_run import simulate_plan
 from prs3_calibration.simulation.schedule import Block, samples_per_second, SampleSchedule
 from prs3_calibration.simulation.simulator import (
@@ -84,6 +86,11 @@ EVENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Holding still published while the next release is still being simulated, seconds.
 WAIT_HOLD_SEC = 0.01
+#: Largest damping the node accepts, N s/m: a release then simulates in ~10 s of CPU; the
+#: integration's work grows with the damping (see MAX_INTEGRATION_EVALUATIONS).
+MAX_DAMPING = 1000.0
+#: How often a worker checks that its node is still there, seconds.
+WORKER_WATCH_SEC = 0.2
 
 
 #: The ReleasePhysics fields the node sets from its parameters (the rest keep their defaults).
@@ -104,13 +111,14 @@ def _package_config(name):
         return None
 
 
-def _number(name, value, low, low_open=False, unit=''):
-    """Return `value` as a float if it is a finite number above `low`, else raise."""
+def _number(name, value, low, low_open=False, unit='', high=math.inf):
+    """Return `value` as a float if it is a finite number above `low` (and <= high)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ParameterError(f'{name} must be a finite number ({unit}), got {value!r}')
-    if value < low or (low_open and value == low):
-        raise ParameterError(f'{name} must be {">" if low_open else ">="} {low:g} {unit}, '
-                             f'got {value!r}')
+    if value < low or (low_open and value == low) or value > high:
+        upper = f' and <= {high:g}' if math.isfinite(high) else ''
+        raise ParameterError(f'{name} must be {">" if low_open else ">="} {low:g}{upper} '
+                             f'{unit}, got {value!r}')
     return float(value)
 
 
@@ -146,7 +154,8 @@ PARAMETERS = {
     'rate_hz': (1000.0, 'Encoder sample and publish rate, Hz (> 0).'),
     'encoder_resolution': (1e-7, 'Encoder quantisation step, m (>= 0; 0 = none).'),
     'encoder_noise_std': (1e-6, 'Encoder Gaussian noise standard deviation, m (>= 0).'),
-    'damping': (ReleasePhysics.damping, 'Viscous damping of the released slider, N s/m (>= 0).'),
+    'damping': (ReleasePhysics.damping,
+                'Viscous damping of the released slider, N s/m (0 to 1000).'),
     'platform_mass': (ReleasePhysics.platform_mass, 'Platform mass, kg (> 0).'),
     'slider_mass': (ReleasePhysics.slider_mass, 'Released slider mass, kg (>= 0).'),
     'coulomb_friction': (ReleasePhysics.coulomb_friction,
@@ -207,7 +216,7 @@ def read_settings(node):
         raise ParameterError(f'workers must be an integer from 0 to 4, got {workers!r}')
     rate_hz = _number('rate_hz', values['rate_hz'], 0.0, True, 'Hz')
     physics_values = {
-        'damping': _number('damping', values['damping'], 0.0, unit='N s/m'),
+        'damping': _number('damping', values['damping'], 0.0, unit='N s/m', high=MAX_DAMPING),
         'platform_mass': _number('platform_mass', values['platform_mass'], 0.0, True, 'kg'),
         'slider_mass': _number('slider_mass', values['slider_mass'], 0.0, unit='kg'),
         'coulomb_friction': _number('coulomb_friction', values['coulomb_friction'], 0.0,
@@ -273,7 +282,7 @@ class DriverSimNode(Node):
             # spawn, not fork: a forked copy of a process running DDS threads is unsafe.
             self.pool = ProcessPoolExecutor(
                 s.workers, mp_context=multiprocessing.get_context('spawn'),
-                initializer=_ignore_interrupts)
+                initializer=_watch_node, initargs=(os.getpid(),))
             self.pool.submit(_warm_up)    # start the worker now, not at the first release
         # The simulation clock starts at the node's start (ROS time) and advances by samples.
         self.schedule = SampleSchedule(s.rate_hz, self.get_clock().now().nanoseconds)
@@ -299,8 +308,12 @@ class DriverSimNode(Node):
             + ('; auto_start' if s.auto_start else f'; call {self.service.srv_name} to run'))
 
     def close(self):
-        """Stop the worker processes (waits for a release being simulated, ~30 ms)."""
+        """Stop the worker processes at once (a release being simulated is abandoned)."""
         if self.pool is not None:
+            # Terminated, not waited for: a release can take seconds to simulate. The pool
+            # sees its workers gone and its shutdown returns at once.
+            for process in multiprocessing.active_children():
+                process.terminate()
             self.pool.shutdown(wait=True, cancel_futures=True)
             self.pool = None
 
@@ -486,20 +499,34 @@ def _warm_up():
     simulate_release(KinematicParameters.nominal(), 0, (0.25, 0.25), rate_hz=100.0)
 
 
-def _ignore_interrupts():
-    """Let the node, not its workers, handle Ctrl-C (the workers stop when it closes them)."""
+def _watch_node(node_pid):
+    """
+    Set up a worker: ignore Ctrl-C, and exit when the node process `node_pid` is gone.
+
+    Ctrl-C is the node's to handle (it terminates its workers when it closes). Every
+    WORKER_WATCH_SEC a timer signal checks the worker's parent: once the node is gone (the
+    worker re-parented, e.g. after a SIGKILL of the node) the worker exits, even mid-release.
+    A signal, not a thread: the handler runs between the simulation's own bytecodes, where a
+    watching thread was seen starved of the interpreter for the whole release.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def check(*_):
+        if os.getppid() != node_pid:
+            os._exit(0)
+    signal.signal(signal.SIGALRM, check)
+    signal.setitimer(signal.ITIMER_REAL, WORKER_WATCH_SEC, WORKER_WATCH_SEC)
 
 
 def main(args=None):
     """Run the driver_sim node until shutdown (SIGINT or SIGTERM); return the exit status."""
-    rclpy.init(args=args)
+    if not startup.init('driver_sim', args):
+        return startup.USAGE_EXIT
     try:
         node = DriverSimNode()
-    except ParameterError as error:
-        print(f'driver_sim: invalid parameter: {error}', file=sys.stderr)
+    except (ParameterError, *startup.PARAMETER_ERRORS) as error:
         rclpy.try_shutdown()
-        return 2
+        return startup.parameter_failure('driver_sim', error)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

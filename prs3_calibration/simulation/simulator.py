@@ -82,6 +82,11 @@ MIN_PARAMETER_ALIGNMENT = 0.2
 SAMPLE_RESIDUAL_TOLERANCE = 1e-12
 #: Relative tolerance of the time integration (energy balance and timing hold to about it).
 INTEGRATION_RTOL = 1e-7
+#: Most right-hand-side evaluations of one release's integration (~30 s of CPU here). Heavy
+#: damping or a light platform make the motion stiff, and the explicit integrator's work grows
+#: with the damping rate c_v q'^2 / M (nominal robot: ~40 000 at 1000 N s/m); past this
+#: budget the release is a SimulationError instead of an unbounded computation.
+MAX_INTEGRATION_EVALUATIONS = 150_000
 
 
 class ReleaseOutcome(str, enum.Enum):
@@ -515,6 +520,10 @@ class _CurveSeries:
                       xtol=1e-15, rtol=4 * np.finfo(float).eps)
 
 
+class _BudgetExhausted(Exception):
+    """The integration used up MAX_INTEGRATION_EVALUATIONS."""
+
+
 @dataclass(frozen=True)
 class _Motion:
     """The integrated motion: dense sigma(t), sigma_dot(t), dissipated energy, and events."""
@@ -529,8 +538,11 @@ def _integrate(series, physics, sigma_fold, sigma_stop, stop_kind):
     """Integrate the equation of motion from rest at sigma = 0 (see module docstring)."""
     c_v, f_c = physics.damping, physics.coulomb_friction
     mechanics = series.mechanics
+    budget = iter(range(MAX_INTEGRATION_EVALUATIONS))
 
     def rhs(_, state):
+        if next(budget, None) is None:
+            raise _BudgetExhausted
         s, v, _ = state.tolist()     # Python floats: this is the hot path
         mass, mass_p, potential_p, qp = mechanics(s)
         direction = 1.0 if v >= 0.0 else -1.0
@@ -549,9 +561,16 @@ def _integrate(series, physics, sigma_fold, sigma_stop, stop_kind):
     stop.terminal, reversal.terminal = True, True
     reversal.direction = -1.0
     events = [stop, reversal] + ([fold] if sigma_fold is not None else [])
-    solution = solve_ivp(rhs, (0.0, physics.max_duration), np.zeros(3), method='DOP853',
-                         rtol=INTEGRATION_RTOL,
-                         atol=1e-2 * INTEGRATION_RTOL, dense_output=True, events=events)
+    try:
+        solution = solve_ivp(rhs, (0.0, physics.max_duration), np.zeros(3), method='DOP853',
+                             rtol=INTEGRATION_RTOL,
+                             atol=1e-2 * INTEGRATION_RTOL, dense_output=True, events=events)
+    except _BudgetExhausted:
+        raise SimulationError(
+            f'the equation of motion is too stiff to integrate within '
+            f'{MAX_INTEGRATION_EVALUATIONS} evaluations (damping {c_v:g} N s/m, platform '
+            f'{physics.platform_mass:g} kg, slider {physics.slider_mass:g} kg): use less '
+            f'damping or a heavier platform') from None
     if solution.status < 0:
         raise SimulationError(f'the equation of motion could not be integrated: '
                               f'{solution.message}')
