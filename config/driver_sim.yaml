@@ -28,6 +28,8 @@
     # after it starts (0.37 s for the nominal robot locked at 0.25 m).
     platform_mass: 5.0
     slider_mass: 0.1
+    # Damping at most 1000 N s/m: the integration's work grows with it (a release at 1000
+    # takes ~10 s of CPU); a release too stiff to integrate is reported failed, by name.
     damping: 40.0
     coulomb_friction: 0.0
     # How far the joint retracts past its fold before it locks again (m), and the rest before
