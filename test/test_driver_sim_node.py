@@ -49,17 +49,15 @@ class Recorder:
     """Collect joint_states samples and driver_sim events of a namespaced node."""
 
     def __init__(self, node, namespace):
-        from prs3_calibration.ros.driver_sim import EVENTS_QOS
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from prs3_calibration.ros.interface import EVENTS_QOS, joint_states_qos
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
         self.names, self.stamps, self.positions, self.velocities = [], [], [], []
         self.arrival = []
         self.events = []
-        deep = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
-                          history=HistoryPolicy.KEEP_LAST)
-        node.create_subscription(JointState, f'{namespace}/joint_states', self._on_state, deep)
+        node.create_subscription(JointState, f'{namespace}/joint_states', self._on_state,
+                                 joint_states_qos())
         node.create_subscription(String, f'{namespace}/driver_sim/events', self._on_event,
                                  EVENTS_QOS)
 
@@ -252,6 +250,10 @@ def test_sigint_stops_the_driver_within_a_second_while_a_release_is_simulated(
     os.kill(driver.pid, signal.SIGINT)
     assert driver.wait(STARTUP_SEC) == 0, ros_processes.report()
     assert time.monotonic() - sent < 1.0
+    # The worker is terminated; multiprocessing's resource tracker follows when its pipe closes.
+    deadline = time.monotonic() + 2.0
+    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert not any(alive(pid) for pid in workers), [
         Path(f'/proc/{pid}/cmdline').read_bytes() for pid in workers if alive(pid)]
 

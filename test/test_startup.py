@@ -27,7 +27,7 @@ MALFORMED = [
 
 
 def test_rcl_message_drops_the_c_source_positions():
-    from prs3_calibration.ros.startup import rcl_message
+    from prs3_calibration.ros.runner import rcl_message
 
     error = RuntimeError("failed to initialize rcl: Couldn't parse parameter override rule: "
                          "'-p a:=[1,'. Error: Error parsing an event, at /src/parse.c:935, "
@@ -36,9 +36,9 @@ def test_rcl_message_drops_the_c_source_positions():
 
 
 def test_init_reports_malformed_arguments_and_returns_false(capsys):
-    from prs3_calibration.ros import startup
+    from prs3_calibration.ros import runner
 
-    assert startup.init('some_node', ['some_node', '--ros-args', '-p', 'x:=[1,']) is False
+    assert runner.init('some_node', ['some_node', '--ros-args', '-p', 'x:=[1,']) is False
     assert ("some_node: invalid ROS arguments: Couldn't parse parameter override rule: "
             "'-p x:=[1,'") in capsys.readouterr().err
 
