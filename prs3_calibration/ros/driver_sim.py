@@ -45,6 +45,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 import math
 import multiprocessing
+import os
 from pathlib import Path
 import signal
 import sys
@@ -77,6 +78,11 @@ IDLE_BLOCK_SEC = 0.05
 MAX_SPIN_SEC = 0.01
 #: Holding still published while the next release is still being simulated, seconds.
 WAIT_HOLD_SEC = 0.01
+#: Largest damping the node accepts, N s/m: a release then simulates in ~10 s of CPU; the
+#: integration's work grows with the damping (see MAX_INTEGRATION_EVALUATIONS).
+MAX_DAMPING = 1000.0
+#: How often a worker checks that its node is still there, seconds.
+WORKER_WATCH_SEC = 0.2
 
 
 #: The ReleasePhysics fields the node sets from its parameters (the rest keep their defaults).
@@ -151,7 +157,7 @@ PARAMETERS = (
     ParameterSpec('encoder_noise_std', 1e-6, 'Encoder Gaussian noise standard deviation, m '
                   '(>= 0).', number(0.0, unit='m')),
     ParameterSpec('damping', ReleasePhysics.damping, 'Viscous damping of the released slider, '
-                  'N s/m (>= 0).', number(0.0, unit='N s/m')),
+                  'N s/m (0 to 1000).', number(0.0, MAX_DAMPING, unit='N s/m')),
     ParameterSpec('platform_mass', ReleasePhysics.platform_mass, 'Platform mass, kg (> 0).',
                   number(above=0.0, unit='kg')),
     ParameterSpec('slider_mass', ReleasePhysics.slider_mass, 'Released slider mass, kg (>= 0).',
@@ -231,7 +237,7 @@ class DriverSimNode(Node):
             # spawn, not fork: a forked copy of a process running DDS threads is unsafe.
             self.pool = ProcessPoolExecutor(
                 s.workers, mp_context=multiprocessing.get_context('spawn'),
-                initializer=_ignore_interrupts)
+                initializer=_watch_node, initargs=(os.getpid(),))
             self.pool.submit(_warm_up)    # start the worker now, not at the first release
         # The simulation clock starts at the node's start (ROS time) and advances by samples.
         self.schedule = SampleSchedule(s.rate_hz, self.get_clock().now().nanoseconds)
@@ -256,8 +262,12 @@ class DriverSimNode(Node):
             + ('; auto_start' if s.auto_start else f'; call {self.service.srv_name} to run'))
 
     def close(self):
-        """Stop the worker processes (waits for a release being simulated, ~30 ms)."""
+        """Stop the worker processes at once (a release being simulated is abandoned)."""
         if self.pool is not None:
+            # Terminated, not waited for: a release can take seconds to simulate. The pool
+            # sees its workers gone and its shutdown returns at once.
+            for process in multiprocessing.active_children():
+                process.terminate()
             self.pool.shutdown(wait=True, cancel_futures=True)
             self.pool = None
 
@@ -443,9 +453,23 @@ def _warm_up():
     simulate_release(KinematicParameters.nominal(), 0, (0.25, 0.25), rate_hz=100.0)
 
 
-def _ignore_interrupts():
-    """Let the node, not its workers, handle Ctrl-C (the workers stop when it closes them)."""
+def _watch_node(node_pid):
+    """
+    Set up a worker: ignore Ctrl-C, and exit when the node process `node_pid` is gone.
+
+    Ctrl-C is the node's to handle (it terminates its workers when it closes). Every
+    WORKER_WATCH_SEC a timer signal checks the worker's parent: once the node is gone (the
+    worker re-parented, e.g. after a SIGKILL of the node) the worker exits, even mid-release.
+    A signal, not a thread: the handler runs between the simulation's own bytecodes, where a
+    watching thread was seen starved of the interpreter for the whole release.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def check(*_):
+        if os.getppid() != node_pid:
+            os._exit(0)
+    signal.signal(signal.SIGALRM, check)
+    signal.setitimer(signal.ITIMER_REAL, WORKER_WATCH_SEC, WORKER_WATCH_SEC)
 
 
 def main(args=None):
