@@ -139,5 +139,11 @@ index="$VENV/share/ament_index/resource_index/packages"
 link "$ROOT/resource/prs3_calibration" "$index/prs3_calibration"
 link "$ROOT/package.xml" "$share/package.xml"
 link "$ROOT/config" "$share/config"
+link "$ROOT/launch" "$share/launch"
+# Where `ros2 run` and `ros2 pkg executables` look (colcon installs get it from setup.cfg's
+# script_dir): the console scripts the editable install put in bin/.
+for executable in driver_sim detector calibrator prs3-calib; do
+    link "$VENV/bin/$executable" "$VENV/lib/prs3_calibration/$executable"
+done
 
 say "ready: $VENV"

@@ -73,18 +73,9 @@ DEMO_SYSTEM = (
                parameters={'auto_start': True, 'min_subscribers': 1}),
 )
 
-#: A real robot: its driver publishes ``joint_states`` (remap it with `joint_states_topic`);
-#: the detector and the calibrator come from this package.
+#: A real robot: its driver publishes ``joint_states`` (calibration.launch.py remaps it with
+#: its argument `joint_states_topic`); the detector and the calibrator come from this package.
 CALIBRATION_SYSTEM = (CALIBRATOR, DETECTOR)
-
-
-def calibration_system(joint_states_topic=JOINT_STATES_TOPIC):
-    """Return CALIBRATION_SYSTEM with the detector listening on `joint_states_topic`."""
-    if joint_states_topic == JOINT_STATES_TOPIC:
-        return CALIBRATION_SYSTEM
-    remapped = NodeLaunch(DETECTOR.executable, DETECTOR.name, DETECTOR.parameters_file,
-                          ((JOINT_STATES_TOPIC, joint_states_topic),), dict(DETECTOR.parameters))
-    return tuple(remapped if node is DETECTOR else node for node in CALIBRATION_SYSTEM)
 
 
 def ros_arguments(node, parameters_file=None, overrides=None):
