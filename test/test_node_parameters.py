@@ -209,3 +209,25 @@ def test_start_up_parameters_are_read_only(calibrator):
 
     result, = calibrator.set_parameters([Parameter('dataset_file', value='/tmp/other.jsonl')])
     assert not result.successful and 'read-only' in result.reason
+
+
+def test_the_driver_shows_the_files_it_uses(ros_domain_id):
+    import rclpy
+    from rclpy.context import Context
+
+    from prs3_calibration.ros.driver_sim import DriverSimNode
+    from prs3_calibration.service.paths import config_file
+
+    context = Context()
+    rclpy.init(args=['driver_sim', '--ros-args', '-p', 'workers:=0'], context=context,
+               domain_id=ros_domain_id)
+    try:
+        node = DriverSimNode(context=context)
+        # What `ros2 param get /driver_sim plan_file` answers: the file in use, not ''.
+        assert node.get_parameter('plan_file').value == str(config_file('demo_plan.yaml'))
+        assert node.get_parameter('robot_file').value == node.settings.robot_file == str(
+            config_file('simulated_robot.yaml'))
+        node.close()
+        node.destroy_node()
+    finally:
+        context.try_shutdown()

@@ -102,3 +102,26 @@ def test_console_scripts_are_installed(executable):
 def test_unknown_executable_names_the_fix():
     with pytest.raises(FileNotFoundError, match='bootstrap'):
         ros_harness.resolve_executable('no_such_node')
+
+
+# Each node's first log line once it is up.
+STARTED = {'driver_sim': 'simulating robot', 'detector': 'detecting singular readings',
+           'calibrator': 'collecting singular readings'}
+
+
+def test_every_node_of_the_wiring_starts_and_stops_the_same_way(ros_processes, tmp_path):
+    from prs3_calibration.service import wiring
+
+    overrides = {'calibrator': {'dataset_file': tmp_path / 'r.jsonl',
+                                'output_file': tmp_path / 'c.yaml'},
+                 'driver_sim': {'workers': 1}}
+    started = ros_processes.start_system(wiring.DEMO_SYSTEM, overrides)
+    assert sorted(started) == sorted(STARTED)
+    for name, process in started.items():
+        wait_for_output(process, STARTED[name], ros_harness.STARTUP_TIMEOUT_SEC)
+    for name, process in started.items():
+        # SIGTERM: the same clean stop for all three (exit 0, shutdown completed, no traceback).
+        assert ros_processes.stop(process) == 0, process.output()
+        assert 'Traceback' not in process.output()
+    assert 'readings stored: 0' in started['calibrator'].output()
+    assert 'joint_states messages received:' in started['detector'].output()
