@@ -28,7 +28,7 @@ import numpy as np
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.singularity import LOCKED_JOINTS, singular_reading
-from ros_harness import call_service, spin_until, wait_for_service
+from ros_harness import call_service, spin_until, STARTUP_TIMEOUT_SEC, wait_for_service
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT_FILE = ROOT / 'config' / 'simulated_robot.yaml'
@@ -183,7 +183,8 @@ def test_invalid_parameters_exit_naming_them(ros_processes):
     processes = [ros_processes.start('driver_sim', *driver_arguments(parameter))
                  for parameter, _ in INVALID_PARAMETERS]
     for process, (parameter, name) in zip(processes, INVALID_PARAMETERS):
-        assert process.wait(STARTUP_SEC) == 2, parameter
+        # Six processes import numpy, scipy and rclpy at once: allow a loaded machine's start-up.
+        assert process.wait(STARTUP_TIMEOUT_SEC) == 2, parameter
         output = process.output()
         assert f'invalid parameter: {name}' in output, output
         assert 'Traceback' not in output
