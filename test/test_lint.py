@@ -29,7 +29,7 @@ import xml.etree.ElementTree as ElementTree
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LINTED = [ROOT / name for name in ('prs3_calibration', 'test', 'bench', 'setup.py')]
+LINTED = [ROOT / name for name in ('prs3_calibration', 'test', 'bench', 'launch', 'setup.py')]
 LICENSE = 'Apache-2.0'
 
 COPYRIGHT_NOTICE = re.compile(r'# Copyright (\d{4}|\d{4}-\d{4}) \S.*')
