@@ -73,7 +73,6 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 from scipy.optimize import brentq
 
-_EZ = np.array([0.0, 0.0, 1.0])
 _MINOR_COLUMNS = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
 _MINOR_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
 #: Smallest c . (unit tangent) accepted for the curve parameter sigma (regularity margin).
@@ -354,9 +353,7 @@ class _ReleaseCurve:
         alignment = np.abs(alignment)
         yp = t / alignment[..., None]
         leg = terms.leg_dir
-        lam = y[..., :3]
-        second = self.geom.leg_length[:, None] * (np.cos(lam)[..., None] * self.geom.radial
-                                                  - np.sin(lam)[..., None] * _EZ)
+        second = terms.leg_second   # d^2 S_i / dlam_i^2, for either kinematic model
         w = leg * yp[..., :3, None]
         w[..., self.released, :] += self.rail * (self.scale * yp[..., 3, None])
         de = np.einsum('km,...mx->...kx', PAIR_SIGNS, w)
@@ -376,7 +373,7 @@ class _ReleaseCurve:
 def _mechanics(curve, physics, data):
     """Return M, M', V, V', V'', q', q'' (each (N,)) from curve derivative `data`."""
     m, m_s, g = physics.platform_mass, physics.slider_mass, physics.gravity
-    scale, sin_gamma = curve.scale, math.sin(curve.geom.gamma[curve.released])
+    scale, sin_gamma = curve.scale, curve.rail[2]   # the rail's rise per unit of travel
     w, acc, yp, ypp = data['w'], data['acc'], data['yp'], data['ypp']
     qp, qpp = scale * yp[..., 3], scale * ypp[..., 3]
     mass = m / 3.0 * np.einsum('...mx,...mx->...', w, w) + m_s * qp ** 2
@@ -585,6 +582,30 @@ def _exact_point(curve, series, sigma, order, target):
     return sigma, curve.project(np.array([sigma]), y[None, :])[0]
 
 
+def _end_of_motion(curve, series, sigma_nodes, sigma_from, target):
+    """
+    Return the first sigma > sigma_from (exact on the curve) where q crosses `target` (m).
+
+    The trace stops at the first node beyond the target, measured from the nodes' own maximum;
+    the exact fold lies a little higher, so the crossing can lie in any interval after the
+    fold, not only the last one: search the series at the nodes from `sigma_from` on.
+    """
+    grid = np.concatenate([[sigma_from], sigma_nodes[sigma_nodes > sigma_from]])
+    offset = series.evaluate(series.q, grid) - target
+    sign = np.sign(offset[0]) if offset[0] != 0.0 else np.sign(offset[1])
+    crossed = np.flatnonzero(np.sign(offset[1:]) != sign)
+    if not crossed.size:
+        raise SimulationError(f'the released joint does not reach {target:.9g} m along the '
+                              f'traced curve (its end of motion)')
+    k = int(crossed[0])
+    if offset[k + 1] == 0.0:
+        guess = float(grid[k + 1])
+    else:
+        guess = series.root(series.q, target, grid[k], grid[k + 1])
+    sigma_stop, _ = _exact_point(curve, series, guess, 0, target)
+    return sigma_stop
+
+
 def _check_release(released, q_locked, start, physics):
     if isinstance(released, bool) or not isinstance(released, (int, np.integer)) \
             or not 0 <= int(released) <= 2:
@@ -605,7 +626,7 @@ def _check_release(released, q_locked, start, physics):
 def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resolution=0.0,
                      encoder_noise_std=0.0, seed=None, start=None, **physics):
     """
-    Simulate one release of `robot` (the true KinematicParameters) under gravity.
+    Simulate one release of `robot` (the true parameters, of either kinematic model) under gravity.
 
     `released` in {0, 1, 2}; `q_locked` the two locked readings (m) in increasing joint order;
     `start` the released joint's reading at the release (m; default their mean); `rate_hz` the
@@ -655,10 +676,14 @@ def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resol
         true_peak = float(y_fold[3] * curve.scale)
     if q_nodes[-1] > upper or q_nodes[-1] < lower:
         target, stop_kind = (upper if q_nodes[-1] > upper else lower), 'limit'
-    else:
+        sigma_from = 0.0
+    elif true_peak is not None:
         target, stop_kind = true_peak - physics.retract_margin, 'retracted'
-    guess = series.root(series.q, target, sigma_nodes[-2], sigma_nodes[-1])
-    sigma_stop, _ = _exact_point(curve, series, guess, 0, target)
+        sigma_from = sigma_fold
+    else:
+        raise SimulationError('the release curve was traced past its fold, but no fold was '
+                              'found on it')
+    sigma_stop = _end_of_motion(curve, series, sigma_nodes, sigma_from, target)
     if sigma_fold is not None and sigma_fold >= sigma_stop:
         sigma_fold = true_peak = None
 
