@@ -34,6 +34,8 @@ from synthetic_readings import NOMINAL_FILE, reference_yaml, stored_readings
 import yaml
 
 TIMEOUT_SEC = 20.0
+#: A node process imports numpy, scipy and rclpy first: slow on a loaded machine.
+START_TIMEOUT_SEC = 90.0
 NOISE_STD = 1e-6
 
 
@@ -60,8 +62,9 @@ class Calibrator:
         self.published = []
         self.node.create_subscription(self.msg.CalibrationProgress, 'calibration/progress',
                                       self.progress.append, 100)
+        # Deep enough to hold a whole burst until the calibrator has it (reliable).
         self.readings_pub = self.node.create_publisher(
-            self.msg.SingularReading, 'singular_readings', 1000)
+            self.msg.SingularReading, 'singular_readings', 10000)
 
     def start(self):
         arguments = ['--ros-args']
@@ -70,26 +73,31 @@ class Calibrator:
         self.process = self.processes.start('calibrator', *arguments,
                                             name=f'calibrator-{len(self.processes.processes)}')
         self.calibrate_client = wait_for_service(self.node, self.srv.Calibrate, 'calibrate',
-                                                 TIMEOUT_SEC)
+                                                 START_TIMEOUT_SEC)
         self.clear_client = wait_for_service(self.node, self.trigger, 'clear_readings',
                                              TIMEOUT_SEC)
         assert spin_until(self.node, lambda: self.readings_pub.get_subscription_count() > 0,
                           TIMEOUT_SEC)
         return self
 
-    def publish(self, readings):
-        for reading in readings:
+    def publish(self, readings, sequences=None, peak_std=None):
+        """Publish StoredReadings, numbered by `sequences` (default: unnumbered)."""
+        for n, reading in enumerate(readings):
             msg = self.msg.SingularReading()
             msg.header.stamp.sec, msg.header.stamp.nanosec = reading.stamp
             msg.released_joint = reading.released
             msg.position = [float(v) for v in reading.q]
             msg.fit_rms = reading.fit_rms
             msg.samples_used = reading.samples_used
+            if sequences is not None:
+                msg.sequence = sequences[n]
+            if peak_std is not None:
+                msg.peak_std = peak_std
             self.readings_pub.publish(msg)
 
-    def publish_raw(self, released, position, fit_rms=0.0):
+    def publish_raw(self, released, position, fit_rms=0.0, **fields):
         msg = self.msg.SingularReading(released_joint=released, position=position,
-                                       fit_rms=fit_rms)
+                                       fit_rms=fit_rms, **fields)
         msg.header.stamp.sec = 5
         self.readings_pub.publish(msg)
 
@@ -98,8 +106,8 @@ class Calibrator:
         return spin_until(self.node, lambda: any(p.readings == count for p in self.progress),
                           timeout_sec)
 
-    def calibrate(self, fixed=()):
-        request = self.srv.Calibrate.Request(fixed_parameters=list(fixed))
+    def calibrate(self, fixed=(), **fields):
+        request = self.srv.Calibrate.Request(fixed_parameters=list(fixed), **fields)
         return call_service(self.node, self.calibrate_client, request, 60.0)
 
     def clear(self):

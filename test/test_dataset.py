@@ -109,7 +109,7 @@ def test_a_malformed_line_names_the_file_and_line(tmp_path):
     with open(path, 'a') as stream:
         stream.write('{"released": 4, "q": [0.2, 0.2, 0.3]}\n')
     with pytest.raises(DatasetError, match=r'd\.jsonl, line 3: released_joint must be 0 to 2'):
-        ReadingDataset(path)
+        ReadingDataset(path, repair=False)       # offline: strict, the file left as it is
     path.write_text('not json\n')
     with pytest.raises(DatasetError, match='line 1'):
         load_readings(path)

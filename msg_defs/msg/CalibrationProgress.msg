@@ -1,4 +1,6 @@
-# Progress of the calibrator, published while it collects readings and while it solves.
+# Progress of the calibrator, published while it collects readings and while it solves, and
+# repeated while idle at a low rate (parameter progress_rate_hz); the publisher is transient
+# local, so a late subscriber gets the latest report at once.
 
 uint8 IDLE=0          # no readings collected yet
 uint8 COLLECTING=1    # collecting singular readings, no solve running
@@ -10,6 +12,8 @@ std_msgs/Header header   # stamp = time this progress report was made, seconds
 uint8 state              # one of the constants above (no unit)
 uint32 readings          # singular readings collected so far (count)
 uint32 iteration         # solver iteration (function evaluations) so far, 0 when not solving (count)
-float64 cost             # current least-squares cost 0.5 * sum(residual^2), square metres
-float64 rms_residual     # current RMS of predicted minus measured singular readings, metres
+float64 cost             # current least-squares cost 0.5 * sum(residual^2), square metres;
+                         # NaN when no evaluation stands behind it (before the first one)
+float64 rms_residual     # current RMS of predicted minus measured singular readings, metres;
+                         # NaN when no evaluation stands behind it (before the first one)
 string message           # human-readable detail (warnings, failure reason); may be empty

@@ -6,3 +6,5 @@ uint8 released_joint     # index of the released joint, 0, 1 or 2 (no unit)
 float64[3] position      # encoder readings q of joints 0-2 at the peak, metres
 float64 fit_rms          # RMS residual of the parabola fitted around the peak, metres
 uint32 samples_used      # number of joint samples in that fit (count)
+float64 peak_std         # standard error of the fitted peak value, metres (>= 0); NaN if unknown
+uint64 sequence          # number of this reading in the detector's output, from 1; 0 if unnumbered

@@ -15,21 +15,30 @@
 """
 Calibrator node: collects singular readings, identifies the parameters on request.
 
-Subscribes to ``singular_readings``; every valid reading is appended (fsync'd) to the JSON
-Lines dataset ``dataset_file`` and the dataset is reloaded on start, so a restart loses and
-duplicates nothing (:mod:`prs3_calibration.service.dataset`). The ``calibrate`` service
-(prs3_calibration_msgs/Calibrate) runs :func:`prs3_calibration.service.solve.solve` in an executor
-worker thread from the current parameters (the nominal file at start, then the last
-successful calibration), publishing ``calibration/progress`` every LM iteration; on success
-it publishes ``calibration/parameters`` (transient local) and writes ``output_file``. A
-request while one runs is refused at once. ``clear_readings`` (std_srvs/Trigger) archives the
+Subscribes to ``singular_readings``; every valid reading is queued and appended to the JSON
+Lines dataset ``dataset_file`` in group commits (many readings, one fsync; a reading counts
+as stored only once it is on disk, :mod:`prs3_calibration.service.ingest`), and the dataset is
+reloaded on start (damaged lines quarantined), so a restart loses and duplicates nothing
+(:mod:`prs3_calibration.service.dataset`). Gaps in the detector's reading numbers are logged
+and counted per publisher stream; a reading's ``peak_std`` is stored as ``std`` (0, the
+message default of a detector that does not fill it, and NaN are stored as unknown). The
+``calibrate`` service (prs3_calibration_msgs/Calibrate)
+runs :func:`prs3_calibration.service.solve.solve` in an executor worker thread from the kept
+parameters (the last successful calibration: after a restart the one in ``output_file`` when
+``resume`` is true, else the nominal file), publishing ``calibration/progress`` every LM
+iteration; on success it publishes ``calibration/parameters`` (transient local) and writes
+``output_file``; on failure it keeps the previous result and answers with its figures. A
+request while one runs is refused at once. ``calibration/progress`` is transient local and
+repeated while idle at ``progress_rate_hz``. ``clear_readings`` (std_srvs/Trigger) archives the
 dataset and starts a new one. Bad readings and bad requests are answered and logged; the node
 never dies on input. Names are relative, so namespaces and remapping apply.
 """
 
+from collections import Counter
 import math
 import os
 from pathlib import Path
+import re
 import signal
 import sys
 import threading
@@ -37,9 +46,14 @@ import traceback
 
 from prs3_calibration.core.calibration import CalibrationError
 from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.service.calibrated import absolute_reference, KeptCalibration, resume_from
 from prs3_calibration.service.dataset import (
     checked_reading, DatasetError, DEFAULT_POSITION_LIMITS, ReadingDataset)
+from prs3_calibration.service.ingest import IngestQueue
 from prs3_calibration.service.paths import config_file
+from prs3_calibration.service.request import (
+    exclusion_hint, request_settings, select_readings, unproducible_numbers)
+from prs3_calibration.service.sequence import SequenceTracker
 from prs3_calibration.service.solve import (
     checked_fixed, DEFAULT_MAX_ITERATIONS, solve, solve_settings, write_calibrated_yaml)
 from prs3_calibration_msgs.msg import CalibrationProgress, SingularReading
@@ -60,9 +74,12 @@ PARAMETERS_TOPIC = 'calibration/parameters'
 #: Late subscribers to the parameters get the last published set.
 PARAMETERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-#: Deep enough for a burst of readings (a replayed log) while each is fsync'd.
-READINGS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+#: Latched: a late subscriber (``ros2 topic echo --once``) gets the latest report at once.
+PROGRESS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Deep enough for a burst of 10 s of readings at 1000/s while a group commit runs.
+READINGS_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+NAN = float('nan')
 BUSY_MESSAGE = ('a calibration is already running: request refused; call again when it has '
                 'finished (watch calibration/progress)')
 
@@ -112,23 +129,28 @@ class CalibratorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('calibrator', **kwargs)
         self._read_parameters()
-        self.current = self._load_nominal()
-        self.current_source = self.nominal_file
+        self.kept = self._initial_calibration()
         try:
             self.dataset = ReadingDataset(self.dataset_file, self.position_limits)
         except DatasetError as error:
             raise ParameterError(f'dataset_file: {error}') from None
         for note in self.dataset.load_notes:
             self.get_logger().warning(note)
-        self.rejected = 0
+        self.received = 0
+        self.stored_now = 0
+        self.rejected = Counter()      # reason (field name, or 'write failed') -> count
         self.duplicates = 0
+        self.sequences = SequenceTracker()
         self.calibrations = 0
         self.state = (CalibrationProgress.COLLECTING if len(self.dataset)
                       else CalibrationProgress.IDLE)
         self.stopping = threading.Event()
         self._data_lock = threading.Lock()
         self._solve_lock = threading.Lock()
+        self._progress_lock = threading.Lock()
+        self._last_progress = None
         self._running_readings = 0
+        self.ingest = IngestQueue(self.dataset, self._on_stored, self._on_write_failed)
         # Readings and clear_readings are serialised; calibrate is reentrant so that a second
         # request is answered (refused) while the first runs in another executor thread.
         collect_group = MutuallyExclusiveCallbackGroup()
@@ -143,12 +165,40 @@ class CalibratorNode(Node):
             Calibrate, 'calibrate', self._on_calibrate, callback_group=ReentrantCallbackGroup())
         self._clear_service = self.create_service(
             Trigger, 'clear_readings', self._on_clear, callback_group=collect_group)
+        self._idle_timer = self.create_timer(1.0 / self.progress_rate_hz, self._on_idle_timer,
+                                             callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info(
             f'collecting singular readings on {self._readings_sub.topic_name} into '
             f'{self.dataset_file} ({len(self.dataset)} loaded); initial parameters from '
-            f'{self.nominal_file}; {self.settings.describe()}; at least {self.min_readings} '
+            f'{self.kept.source}; {self.settings.describe()}; at least {self.min_readings} '
             f'readings per calibration; results to {self.output_file or "(no file)"}')
         self.publish_progress()
+
+    @property
+    def current(self):
+        """Return the kept parameters (KinematicParameters), the start of the next fit."""
+        return self.kept.parameters
+
+    def _initial_calibration(self):
+        """Return the kept calibration to start from: the resumed output_file, or nominal."""
+        nominal = KeptCalibration.nominal(self._load_nominal(), self.nominal_file)
+        if not self.output_file or not Path(self.output_file).exists():
+            return nominal
+        if not self.resume:
+            self.get_logger().info(f'resume is false: starting from the nominal parameters, '
+                                   f'not from {self.output_file}')
+            return nominal
+        try:
+            kept = resume_from(self.output_file)
+        except ValueError as error:
+            self.get_logger().warning(f'not resuming from output_file: {error}; starting from '
+                                      f'the nominal parameters {self.nominal_file}')
+            return nominal
+        self.get_logger().info(
+            f'resuming from {self.output_file}: a successful calibration of '
+            f'{kept.readings_used} readings (RMS residual {kept.rms_residual * 1e6:.4g} um); '
+            'parameter resume: false starts from the nominal parameters instead')
+        return kept
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -203,6 +253,12 @@ class CalibratorNode(Node):
         reference_file = self._string(
             'reference_file', '', 'YAML of absolute references (priors: d01 homing; '
                                   'heights: platform heights); empty: none.')
+        self.resume = self._declare(
+            'resume', True, 'Start from output_file after a restart when it holds a successful '
+                            'calibration (bool); false: from nominal_file.')
+        self.progress_rate_hz = self._number(
+            'progress_rate_hz', 1.0, 'Rate at which the progress is repeated while no '
+                                     'calibration runs, Hz (> 0, at most 100).')
         limits = self._declare(
             'position_limits', list(DEFAULT_POSITION_LIMITS),
             'Plausible range [low, high] of every encoder reading, metres; readings outside '
@@ -212,6 +268,11 @@ class CalibratorNode(Node):
                                  'was found: set it to a parameter YAML file')
         if not self.dataset_file:
             raise ParameterError('dataset_file must be a file path, got an empty string')
+        if not isinstance(self.resume, bool):
+            raise ParameterError(f'resume must be true or false, got {self.resume!r}')
+        if not (math.isfinite(self.progress_rate_hz) and 0.0 < self.progress_rate_hz <= 100.0):
+            raise ParameterError(f'progress_rate_hz must be > 0 and <= 100 Hz, got '
+                                 f'{self.progress_rate_hz!r}')
         if not (math.isfinite(noise_std) and noise_std >= 0.0):
             raise ParameterError(f'noise_std must be >= 0 m (0: unknown), got {noise_std!r}')
         try:
@@ -256,60 +317,105 @@ class CalibratorNode(Node):
 
     # -- progress ---------------------------------------------------------------------------
 
-    def publish_progress(self, state=None, iteration=0, cost=0.0, rms=0.0, message='',
+    def publish_progress(self, state=None, iteration=0, cost=NAN, rms=NAN, message='',
                          readings=None):
-        """Publish a CalibrationProgress (metres; state one of its constants)."""
-        if state is not None:
-            self.state = state
-        msg = CalibrationProgress()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.state = self.state
-        msg.readings = len(self.dataset) if readings is None else readings
-        msg.iteration = int(iteration)
-        msg.cost = float(cost)
-        msg.rms_residual = float(rms)
-        msg.message = message
+        """
+        Publish a CalibrationProgress (metres; state one of its constants).
+
+        `cost` and `rms` stay NaN when no evaluation stands behind the report.
+        """
+        with self._progress_lock:
+            if state is not None:
+                self.state = state
+            msg = CalibrationProgress()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.state = self.state
+            msg.readings = self.ingest.stored() if readings is None else readings
+            msg.iteration = int(iteration)
+            msg.cost = float(cost)
+            msg.rms_residual = float(rms)
+            msg.message = message
+            self._last_progress = msg
+            self._publish(msg)
+
+    def _publish(self, msg):
         try:
             self._progress_pub.publish(msg)
         except Exception:   # the context is shutting down: nobody to tell
             if not self.stopping.is_set():
                 raise
 
+    def _on_idle_timer(self):
+        """Repeat the latest report while idle (not solving), with a fresh stamp and count."""
+        if self._solve_lock.locked():
+            return
+        with self._progress_lock:
+            if self._solve_lock.locked() or self._last_progress is None:
+                return
+            msg = self._last_progress
+            msg.header.stamp = self.get_clock().now().to_msg()
+            if msg.state != CalibrationProgress.FAILED or not self._running_readings:
+                msg.readings = self.ingest.stored()
+            self._publish(msg)
+
     # -- readings ---------------------------------------------------------------------------
 
-    def _on_reading(self, msg):
+    def _on_reading(self, msg, info=None):
+        self.received += 1
+        stream = (info or {}).get('publisher_gid') if isinstance(info, dict) else None
+        observation = self.sequences.observe(bytes(stream or b''), msg.sequence)
+        if observation.missing:
+            self.get_logger().warning(observation.note)
+        elif observation.note:
+            self.get_logger().info(observation.note)
         stamp = msg.header.stamp
+        # 0 is the message default, what a detector that does not fill peak_std sends: a fit
+        # of noisy samples never has an error of exactly 0 m, so it is stored as unknown.
+        peak_std = None if msg.peak_std == 0.0 else msg.peak_std
         try:
             reading = checked_reading(msg.released_joint, msg.position,
                                       (stamp.sec, stamp.nanosec), msg.fit_rms,
-                                      msg.samples_used, self.position_limits)
+                                      msg.samples_used, self.position_limits, peak_std)
         except ValueError as error:
-            self.rejected += 1
+            reason = re.match(r'[a-z_.]*', str(error)).group() or 'invalid'
+            self.rejected[reason] += 1
             self.get_logger().warning(
                 f'rejected singular reading (not stored): {error}; rejected so far: '
-                f'{self.rejected}')
+                f'{sum(self.rejected.values())}')
             return
-        with self._data_lock:
-            try:
-                added = self.dataset.add(reading)
-            except OSError as error:
-                self.rejected += 1
-                self.get_logger().error(
-                    f'cannot append to {self.dataset_file} ({error}): reading not stored')
-                return
-            count = len(self.dataset)
-        if not added:
+        try:
+            queued = self.ingest.submit(reading)
+        except RuntimeError:   # shutting down: the writer is closed, nothing acknowledged
+            self.rejected['shutting down'] += 1
+            return
+        if not queued:
             self.duplicates += 1
             self.get_logger().info(
                 f'duplicate singular reading ignored (stamp {stamp.sec}.{stamp.nanosec:09d}, '
                 f'joint {reading.released}); duplicates so far: {self.duplicates}')
-            return
-        locked = [round(v, 9) for i, v in enumerate(reading.q) if i != reading.released]
-        self.get_logger().info(
-            f'reading {count} stored: joint {reading.released} peak '
-            f'{reading.q[reading.released]:.9f} m, locked {locked} m')
+
+    def _on_stored(self, first, readings):
+        """Log and announce readings now on disk (writer thread)."""
+        self.stored_now += len(readings)
+        last = first + len(readings) - 1
+        if len(readings) == 1:
+            reading = readings[0]
+            locked = [round(v, 9) for i, v in enumerate(reading.q) if i != reading.released]
+            self.get_logger().info(
+                f'reading {first} stored: joint {reading.released} peak '
+                f'{reading.q[reading.released]:.9f} m, locked {locked} m')
+        else:
+            self.get_logger().info(f'readings {first}-{last} stored ({len(readings)} in one '
+                                   'write and fsync)')
         if not self._solve_lock.locked():
-            self.publish_progress(CalibrationProgress.COLLECTING)
+            self.publish_progress(CalibrationProgress.COLLECTING, readings=last)
+
+    def _on_write_failed(self, readings, error):
+        """Count and log readings whose write was rolled back (writer thread)."""
+        self.rejected['write failed'] += len(readings)
+        self.get_logger().error(
+            f'cannot append to {self.dataset_file} ({error}): {len(readings)} reading(s) not '
+            'stored; the file was rolled back to its last complete line')
 
     def _on_clear(self, request, response):
         if self._solve_lock.locked():
@@ -317,9 +423,10 @@ class CalibratorNode(Node):
             response.message = 'a calibration is running: readings not cleared; try later'
             return response
         with self._data_lock:
-            count = len(self.dataset)
+            self.ingest.flush(10.0)
+            count = self.ingest.stored()
             try:
-                archived = self.dataset.archive()
+                archived = self.ingest.archive()
             except OSError as error:
                 response.success = False
                 response.message = f'cannot archive {self.dataset_file}: {error}'
@@ -339,7 +446,7 @@ class CalibratorNode(Node):
             self.get_logger().warning('calibrate request refused: one is already running')
             return self._answer(response, False, BUSY_MESSAGE)
         try:
-            return self._calibrate(list(request.fixed_parameters), response)
+            return self._calibrate(request, response)
         except Exception as error:   # a bug must not kill the node: answer and log it
             self.get_logger().error('calibration crashed:\n' + traceback.format_exc())
             return self._fail(response, f'internal error: {type(error).__name__}: {error}')
@@ -347,63 +454,79 @@ class CalibratorNode(Node):
             self._solve_lock.release()
 
     def _answer(self, response, success, message, result=None):
+        """Fill `response`: the new result's figures on success, else the kept result's."""
         response.success = success
         response.message = message
-        if result is not None and success:
+        if success:
             response.parameters = parameters_message(result.parameters)
             response.std_dev = parameters_message(result.std_dev)
+            figures = result
         else:
-            response.parameters = parameters_message(self.current)
-            response.std_dev = parameters_message([0.0] * 12)
-        if result is not None:
-            response.rms_residual = float(result.rms_residual)
-            response.condition_number = float(result.condition_number)
-            response.iterations = int(result.iterations)
-            response.readings_used = int(result.readings_used)
+            kept = self.kept
+            response.parameters = parameters_message(kept.parameters)
+            response.std_dev = parameters_message(kept.std_dev)
+            figures = kept
+        response.rms_residual = float(figures.rms_residual)
+        response.condition_number = float(figures.condition_number)
+        response.iterations = int(figures.iterations)
+        response.readings_used = int(figures.readings_used)
+        kind, note = absolute_reference(figures.reference)
+        response.absolute_reference = kind
+        response.reference_note = getattr(figures, 'reference_note', None) or note
         return response
 
     def _fail(self, response, message, result=None):
-        message = f'calibration failed: {message}; previous parameters kept'
+        message = (f'calibration failed: {message}; previous parameters kept: '
+                   f'{self.kept.describe()}')
         self.get_logger().error(message)
         self.publish_progress(CalibrationProgress.FAILED, message=message,
-                              rms=result.rms_residual if result else 0.0,
+                              rms=result.rms_residual if result else NAN,
                               readings=self._running_readings or None)
-        return self._answer(response, False, message, result)
+        return self._answer(response, False, message)
 
-    def _calibrate(self, fixed, response):
+    def _calibrate(self, request, response):
+        self._running_readings = 0
         try:
-            settings = self.settings.with_fixed(fixed) if fixed else self.settings
+            settings = request_settings(self.settings, list(request.fixed_parameters),
+                                        request.reference_file, request.references)
+            stored = self.ingest.readings()
+            readings, numbers = select_readings(stored, request.exclude_readings)
         except ValueError as error:
-            return self._fail(response, f'request fixed_parameters: {error}')
-        with self._data_lock:
-            readings = self.dataset.calibration_readings()
+            return self._fail(response, str(error))
         self._running_readings = len(readings)
+        left_out = len(stored) - len(readings)
         if len(readings) < self.min_readings:
             return self._fail(response, f'{len(readings)} readings collected, at least '
-                                        f'{self.min_readings} needed (parameter min_readings)')
+                                        f'{self.min_readings} needed (parameter min_readings)'
+                              + (f'; {left_out} left out by exclude_readings' if left_out
+                                 else ''))
         self.get_logger().info(f'calibrating {len(readings)} readings from '
-                               f'{self.current_source}; {settings.describe()}')
+                               f'{self.kept.source}'
+                               + (f' ({left_out} left out by request)' if left_out else '')
+                               + f'; {settings.describe()}')
         self.publish_progress(CalibrationProgress.RUNNING, readings=len(readings),
-                              message=f'calibrating from {self.current_source}')
+                              message=f'calibrating from {self.kept.source}')
         try:
             result = solve(readings, self.current, settings, progress=self._on_iteration)
         except CalibrationError as error:
-            return self._fail(response, str(error))
+            bad = unproducible_numbers(self.current, readings, numbers)
+            return self._fail(response, name_readings(str(error), numbers)
+                              + (f'; {exclusion_hint(bad)}' if bad else ''))
         except _Cancelled:
             return self._fail(response, 'cancelled: the node is shutting down')
-        details = '; '.join([result.message] + result.warnings)
+        details = '; '.join([name_readings(result.message, numbers)] + result.warnings)
         if not result.success:
             return self._fail(response, details, result)
         if self.output_file:
             try:
                 write_calibrated_yaml(self.output_file, result, settings, self.dataset_file,
-                                      self.current_source)
+                                      self.kept.source)
             except OSError as error:
                 return self._fail(response, f'converged, but output_file {self.output_file} '
                                             f'could not be written: {error}', result)
-        self.current = result.parameters
-        self.current_source = (f'the calibration of {self.output_file}' if self.output_file
-                               else 'the previous calibration')
+        self.kept = KeptCalibration.from_result(
+            result, f'the calibration of {self.output_file}' if self.output_file
+            else 'the previous calibration')
         self.calibrations += 1
         self._parameters_pub.publish(parameters_message(result.parameters))
         message = (f'calibrated from {result.readings_used} readings in {result.iterations} '
@@ -425,9 +548,33 @@ class CalibratorNode(Node):
                               readings=self._running_readings)
 
     def summary(self):
-        """Return a one-line account of the readings stored, rejected and calibrations run."""
-        return (f'readings stored: {len(self.dataset)}, rejected: {self.rejected}, duplicates '
-                f'ignored: {self.duplicates}, successful calibrations: {self.calibrations}')
+        """Return a one-line account of the readings received, stored, rejected and missing."""
+        reasons = ', '.join(f'{reason}: {count}' for reason, count
+                            in sorted(self.rejected.items()))
+        return (f'readings received: {self.received}, stored: {self.stored_now} (dataset now '
+                f'{len(self.dataset)}), rejected: {sum(self.rejected.values())}'
+                + (f' ({reasons})' if reasons else '')
+                + f', duplicates ignored: {self.duplicates}, missing (gaps in the reading '
+                  f'numbers): {self.sequences.missing}, successful calibrations: '
+                  f'{self.calibrations}')
+
+
+def name_readings(message, numbers):
+    """
+    Return `message` with each 'readings [i, ...]' (0-based, of those used) given its numbers.
+
+    The solver names readings by their position among those used; a request excludes by the
+    dataset's reading numbers, which differ once some are left out.
+    """
+    def numbered(match):
+        try:
+            listed = [numbers[int(i)] for i in match.group(1).split(',') if i.strip()]
+        except (IndexError, ValueError):
+            return match.group(0)
+        return (f'{match.group(0)} (dataset reading numbers {", ".join(map(str, listed))}; '
+                f'request exclude_readings leaves them out)')
+
+    return re.sub(r'readings \[([0-9, ]+)\]', numbered, message)
 
 
 def main(args=None):
@@ -454,6 +601,8 @@ def main(args=None):
         pass
     finally:
         node.stopping.set()
+        if not node.ingest.close(10.0):
+            node.get_logger().error('the dataset writer did not finish within 10 s')
         node.get_logger().info(node.summary())
         executor.shutdown(timeout_sec=10.0)
         node.destroy_node()

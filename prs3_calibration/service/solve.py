@@ -147,6 +147,7 @@ def result_metadata(result, settings, dataset=None, initial_source=None, date=No
         'source_dataset': str(Path(dataset).resolve()) if dataset else None,
         'initial_parameters': str(initial_source) if initial_source else None,
         'readings_used': int(result.readings_used),
+        'success': bool(result.success),
         'rms_residual': float(result.rms_residual),
         'condition_number': float(result.condition_number),
         'iterations': int(result.iterations),
