@@ -38,8 +38,8 @@ __all__ = ['messages']   # the fixture, used by name
 SKIPPED_NUMBERS = (100, 2001, 2002, 2003)
 
 
-def test_a_burst_is_stored_whole_with_gaps_and_rejections_counted(ros_processes, ros_node,
-                                                                   messages, tmp_path):
+def test_a_burst_is_stored_whole_with_gaps_and_rejections_counted(
+        ros_processes, ros_node, messages, tmp_path):
     node = Calibrator(ros_processes, ros_node, messages, tmp_path).start()
     readings = stored_readings(repeat=63)                       # 3024 readings at once
     numbers = [n for n in range(1, len(readings) + len(SKIPPED_NUMBERS) + 1)

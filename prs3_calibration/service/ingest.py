@@ -75,7 +75,7 @@ class IngestQueue:
                 lambda: not self._pending_keys or not self._thread.is_alive(), timeout_sec)
 
     def readings(self):
-        """Return a copy of the list of stored readings (StoredReading, dataset order)."""
+        """Return a copy of what is stored: StoredReadings, in dataset order."""
         with self._dataset_lock:
             return list(self.dataset.readings)
 
