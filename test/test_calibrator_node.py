@@ -237,8 +237,9 @@ def test_a_crash_and_restart_lose_and_duplicate_nothing(ros_processes, ros_node,
     node.progress.clear()
     node.start()
     # Discovery may still list the killed node's endpoints for a while, so the new one may
-    # not be matched yet: send again until it reports them all (copies are ignored anyway).
-    for _ in range(10):
+    # not be matched yet, and the new process may still be starting: send again until it
+    # reports them all (copies are ignored anyway).
+    for _ in range(int(START_TIMEOUT_SEC / 2.0)):
         node.publish(readings[15:])                  # 15-19 again: re-delivered copies
         if node.wait_for_readings(len(readings), timeout_sec=2.0):
             break
@@ -268,6 +269,6 @@ def test_bad_parameters_stop_the_node_at_start_with_a_message(ros_processes, tmp
     process = ros_processes.start(
         'calibrator', '--ros-args', '-p', f'dataset_file:={tmp_path / "d.jsonl"}',
         '-p', f'{parameter}:={value}', name='calibrator')
-    assert process.wait(TIMEOUT_SEC) == 2
+    assert process.wait(START_TIMEOUT_SEC) == 2
     output = process.output()
     assert message in output and 'Traceback' not in output

@@ -72,14 +72,16 @@ def test_message_fields_match_the_ros_contract():
 
     assert SingularReading.get_fields_and_field_types() == {
         'header': 'std_msgs/Header', 'released_joint': 'uint8', 'position': 'double[3]',
-        'fit_rms': 'double', 'samples_used': 'uint32'}
+        'fit_rms': 'double', 'samples_used': 'uint32', 'peak_std': 'double',
+        'sequence': 'uint64'}
     assert list(CalibrationProgress.get_fields_and_field_types()) == [
         'header', 'state', 'readings', 'iteration', 'cost', 'rms_residual', 'message']
     assert Calibrate.Request.get_fields_and_field_types() == {
-        'fixed_parameters': 'sequence<string>'}
+        'fixed_parameters': 'sequence<string>', 'exclude_readings': 'sequence<uint32>',
+        'reference_file': 'string', 'references': 'string'}
     assert list(Calibrate.Response.get_fields_and_field_types()) == [
         'success', 'message', 'parameters', 'std_dev', 'rms_residual', 'condition_number',
-        'iterations', 'readings_used']
+        'iterations', 'readings_used', 'absolute_reference', 'reference_note']
 
 
 def test_progress_states_are_distinct_constants():
