@@ -113,10 +113,12 @@ def feed_calibrator(processes, node, rate_hz, count, folder):
                                  name=f'calibrator-{rate_hz:.0f}')
     publisher = node.create_publisher(SingularReading, 'singular_readings', QoSProfile(
         depth=count, reliability=ReliabilityPolicy.RELIABLE))
-    if not spin_until(node, lambda: publisher.get_subscription_count() >= 1, 20.0):
+    if not spin_until(node, lambda: publisher.get_subscription_count() >= 1, 120.0):
         raise RuntimeError('calibrator did not subscribe:\n' + processes.report())
+    batch = readings(count)
+    cpu_before = cpu_seconds(calibrator.pid)
     start = time.perf_counter()
-    for n, reading in enumerate(readings(count)):
+    for n, reading in enumerate(batch):
         delay = start + n / rate_hz - time.perf_counter()
         if delay > 0.0:
             time.sleep(delay)
@@ -130,6 +132,7 @@ def feed_calibrator(processes, node, rate_hz, count, folder):
     while time.monotonic() < deadline and _lines(dataset) < count:
         time.sleep(0.1)
     stored_at = time.perf_counter() - start
+    cpu = cpu_seconds(calibrator.pid) - cpu_before
     status = processes.stop(calibrator)
     node.destroy_publisher(publisher)
     summary = re.search(r'readings received: (\d+), stored: (\d+).*missing \(gaps in the '
@@ -137,7 +140,15 @@ def feed_calibrator(processes, node, rate_hz, count, folder):
     if status != 0 or summary is None:
         raise RuntimeError(f'calibrator exited with {status}:\n' + processes.report())
     received, stored, missing = map(int, summary.groups())
-    return sent_rate, received, stored, missing, _lines(dataset), count / stored_at
+    return sent_rate, received, stored, missing, _lines(dataset), count / stored_at, cpu / count
+
+
+def cpu_seconds(pid):
+    """Return user + system CPU time of process `pid` in seconds (Linux /proc)."""
+    import os
+
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _lines(path):
@@ -161,14 +172,18 @@ def bench_node(count, rates):
         node = rclpy.create_node('bench_ingest_feed', context=context)
         try:
             print(f'calibrator node: {count} numbered readings per run, reliable QoS')
-            print('  offered    sent/s  received  stored  in file  missing  stored/s')
+            print('  offered    sent/s  received  stored  in file  missing  stored/s  CPU/reading'
+                  '  1 core / CPU per reading')
             for rate in rates:
-                sent_rate, received, stored, missing, lines, stored_rate = feed_calibrator(
-                    processes, node, rate, count, logs)
+                sent_rate, received, stored, missing, lines, stored_rate, cpu = (
+                    feed_calibrator(processes, node, rate, count, logs))
                 print(f'  {rate:6.0f}/s  {sent_rate:7.0f}  {received:8d}  {stored:6d}  '
-                      f'{lines:7d}  {missing:7d}  {stored_rate:8.0f}')
+                      f'{lines:7d}  {missing:7d}  {stored_rate:8.0f}  {cpu * 1e3:8.3f} ms  '
+                      f'{1.0 / cpu:10.0f} readings/s')
             print(f'  (target: >= {TARGET_RATE:.0f} readings/s with received = stored = '
-                  'in file = sent, missing 0)')
+                  'in file = sent, missing 0; stored/s is bounded by the CPU share this process '
+                  'gets on a loaded machine, "1 core / CPU per reading" is the rate one free '
+                  'core sustains)')
         finally:
             processes.stop_all()
             node.destroy_node()

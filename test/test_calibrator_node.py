@@ -162,7 +162,7 @@ def test_calibrator_collects_refuses_bad_input_and_calibrates(ros_processes, ros
     first = node.calibrate_client.call_async(srv.Calibrate.Request())
     running = spin_until(ros_node, lambda: any(
         p.state == msg.CalibrationProgress.RUNNING and p.iteration >= 1
-        for p in node.progress), TIMEOUT_SEC)
+        for p in node.progress), START_TIMEOUT_SEC)   # the first iteration: slow under load
     assert running and not first.done()
     second = node.calibrate()
     cleared = node.clear()

@@ -42,6 +42,7 @@ import re
 import signal
 import sys
 import threading
+import time
 import traceback
 
 from prs3_calibration.core.calibration import CalibrationError
@@ -80,6 +81,10 @@ PROGRESS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 #: Deep enough for a burst of 10 s of readings at 1000/s while a group commit runs.
 READINGS_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 NAN = float('nan')
+#: Stored readings are logged one line per reading, or during a burst one line per second.
+STORED_LOG_INTERVAL_SEC = 1.0
+#: Readings one subscription dispatch takes at most, so that services are not starved.
+MAX_READINGS_PER_DISPATCH = 1000
 BUSY_MESSAGE = ('a calibration is already running: request refused; call again when it has '
                 'finished (watch calibration/progress)')
 
@@ -149,6 +154,9 @@ class CalibratorNode(Node):
         self._solve_lock = threading.Lock()
         self._progress_lock = threading.Lock()
         self._last_progress = None
+        self._log_lock = threading.Lock()
+        self._unlogged = None          # (first, last, writes) stored but not yet logged
+        self._stored_logged_at = -math.inf
         self._running_readings = 0
         self.ingest = IngestQueue(self.dataset, self._on_stored, self._on_write_failed)
         # Readings and clear_readings are serialised; calibrate is reentrant so that a second
@@ -347,6 +355,9 @@ class CalibratorNode(Node):
 
     def _on_idle_timer(self):
         """Repeat the latest report while idle (not solving), with a fresh stamp and count."""
+        with self._log_lock:
+            if self._unlogged is not None:
+                self._log_stored()
         if self._solve_lock.locked():
             return
         with self._progress_lock:
@@ -360,10 +371,26 @@ class CalibratorNode(Node):
 
     # -- readings ---------------------------------------------------------------------------
 
-    def _on_reading(self, msg, info=None):
+    def _on_reading(self, msg, info):
+        self._ingest(msg, info)
+        # Take what else has arrived in this one dispatch: an executor round trip costs far
+        # more CPU than a reading, so a burst is drained here instead of one per dispatch.
+        subscription = self._readings_sub
+        for _ in range(MAX_READINGS_PER_DISPATCH):
+            try:
+                with subscription.handle:
+                    taken = subscription.handle.take_message(SingularReading, False)
+            except Exception:   # the subscription is being destroyed: shutting down
+                return
+            if taken is None:
+                return
+            self._ingest(*taken)
+
+    def _ingest(self, msg, info):
+        """Check one SingularReading and queue it for the dataset, counting what happens."""
         self.received += 1
-        stream = (info or {}).get('publisher_gid') if isinstance(info, dict) else None
-        observation = self.sequences.observe(bytes(stream or b''), msg.sequence)
+        stream = info.get('publisher_gid') if isinstance(info, dict) else None
+        observation = self.sequences.observe(_stream_key(stream), msg.sequence)
         if observation.missing:
             self.get_logger().warning(observation.note)
         elif observation.note:
@@ -398,17 +425,33 @@ class CalibratorNode(Node):
         """Log and announce readings now on disk (writer thread)."""
         self.stored_now += len(readings)
         last = first + len(readings) - 1
-        if len(readings) == 1:
-            reading = readings[0]
-            locked = [round(v, 9) for i, v in enumerate(reading.q) if i != reading.released]
-            self.get_logger().info(
-                f'reading {first} stored: joint {reading.released} peak '
-                f'{reading.q[reading.released]:.9f} m, locked {locked} m')
-        else:
-            self.get_logger().info(f'readings {first}-{last} stored ({len(readings)} in one '
-                                   'write and fsync)')
+        with self._log_lock:
+            quiet = time.monotonic() - self._stored_logged_at >= STORED_LOG_INTERVAL_SEC
+            if len(readings) == 1 and quiet and self._unlogged is None:
+                # One at a time (a release every few seconds): each reading gets its line.
+                reading = readings[0]
+                locked = [round(v, 9) for i, v in enumerate(reading.q) if i != reading.released]
+                self.get_logger().info(
+                    f'reading {first} stored: joint {reading.released} peak '
+                    f'{reading.q[reading.released]:.9f} m, locked {locked} m')
+                self._stored_logged_at = time.monotonic()
+            else:
+                # A burst: one line per second at most (a log line costs more than a reading).
+                start, _, writes = self._unlogged or (first, last, 0)
+                self._unlogged = (start, last, writes + 1)
+                if quiet:
+                    self._log_stored()
         if not self._solve_lock.locked():
             self.publish_progress(CalibrationProgress.COLLECTING, readings=last)
+
+    def _log_stored(self):
+        """Log the readings stored since the last line, if any (caller holds _log_lock)."""
+        if self._unlogged is not None:
+            start, last, writes = self._unlogged
+            self.get_logger().info(f'readings {start}-{last} stored ({last - start + 1} in '
+                                   f'{writes} write(s), one fsync each)')
+            self._unlogged = None
+        self._stored_logged_at = time.monotonic()
 
     def _on_write_failed(self, readings, error):
         """Count and log readings whose write was rolled back (writer thread)."""
@@ -559,6 +602,18 @@ class CalibratorNode(Node):
                   f'{self.calibrations}')
 
 
+def _stream_key(gid):
+    """Return a hashable publisher identity from a MessageInfo publisher GID (None: one)."""
+    if gid is None:
+        return None
+    if isinstance(gid, dict):
+        gid = gid.get('data', gid.get('gid'))
+    try:
+        return bytes(gid)
+    except (TypeError, ValueError):
+        return repr(gid)
+
+
 def name_readings(message, numbers):
     """
     Return `message` with each 'readings [i, ...]' (0-based, of those used) given its numbers.
@@ -603,6 +658,8 @@ def main(args=None):
         node.stopping.set()
         if not node.ingest.close(10.0):
             node.get_logger().error('the dataset writer did not finish within 10 s')
+        with node._log_lock:
+            node._log_stored()
         node.get_logger().info(node.summary())
         executor.shutdown(timeout_sec=10.0)
         node.destroy_node()

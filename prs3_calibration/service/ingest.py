@@ -21,11 +21,17 @@ with thousands of readings per second); the writer thread appends everything que
 last write in one write and one fsync, and only then are those readings stored: counted,
 visible to :meth:`IngestQueue.readings` and announced through `on_stored`. While one fsync
 runs the next batch gathers, so the rate grows with the load instead of being one fsync per
-reading. A failed write is rolled back by the dataset and its readings are rejected (reason
+reading; a short gathering window (`commit_interval`, default 10 ms) after the first reading
+of a batch keeps a steady stream from paying one fsync per reading. A failed write is rolled
+back by the dataset and its readings are rejected (reason
 ``write failed``) through `on_failed`; nothing is ever acknowledged before it is on disk.
 """
 
 import threading
+import time
+
+#: Seconds a batch gathers after its first reading before it is written (group commit window).
+DEFAULT_COMMIT_INTERVAL = 0.01
 
 
 class IngestQueue:
@@ -34,10 +40,15 @@ class IngestQueue:
 
     `on_stored(first_number, readings)` is called (writer thread) after each commit with the
     1-based dataset number of the first reading stored; `on_failed(readings, error)` after a
-    write that was rolled back. Both must not raise.
+    write that was rolled back. Both must not raise. `commit_interval` (s, >= 0) is how long a
+    batch gathers after its first reading.
     """
 
-    def __init__(self, dataset, on_stored=None, on_failed=None):
+    def __init__(self, dataset, on_stored=None, on_failed=None,
+                 commit_interval=DEFAULT_COMMIT_INTERVAL):
+        if not commit_interval >= 0.0:
+            raise ValueError(f'commit_interval must be >= 0 s, got {commit_interval!r}')
+        self.commit_interval = float(commit_interval)
         self.dataset = dataset
         self.on_stored = on_stored or (lambda first, readings: None)
         self.on_failed = on_failed or (lambda readings, error: None)
@@ -104,6 +115,9 @@ class IngestQueue:
                 self._condition.wait_for(lambda: self._pending or self._closed)
                 if not self._pending:
                     return
+            if self.commit_interval and not self._closed:
+                time.sleep(self.commit_interval)   # let the batch gather
+            with self._condition:
                 batch, self._pending = self._pending, []
             self._commit(batch)
 
