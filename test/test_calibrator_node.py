@@ -29,13 +29,12 @@ from prs3_calibration.apps.cli import main as cli_main
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.service.dataset import load_readings
 import pytest
-from ros_harness import call_service, spin_until, wait_for_service
+from ros_harness import (
+    call_service, spin_until, STARTUP_TIMEOUT_SEC, wait_for_matches, wait_for_service)
 from synthetic_readings import NOMINAL_FILE, reference_yaml, stored_readings
 import yaml
 
 TIMEOUT_SEC = 20.0
-#: A node process imports numpy, scipy and rclpy first: slow on a loaded machine.
-START_TIMEOUT_SEC = 90.0
 NOISE_STD = 1e-6
 
 
@@ -60,8 +59,8 @@ class Calibrator:
                            'noise_std': NOISE_STD, **parameters}
         self.progress = []
         self.published = []
-        self.node.create_subscription(self.msg.CalibrationProgress, 'calibration/progress',
-                                      self.progress.append, 100)
+        self.progress_sub = self.node.create_subscription(
+            self.msg.CalibrationProgress, 'calibration/progress', self.progress.append, 100)
         # Deep enough to hold a whole burst until the calibrator has it (reliable).
         self.readings_pub = self.node.create_publisher(
             self.msg.SingularReading, 'singular_readings', 10000)
@@ -73,11 +72,12 @@ class Calibrator:
         self.process = self.processes.start('calibrator', *arguments,
                                             name=f'calibrator-{len(self.processes.processes)}')
         self.calibrate_client = wait_for_service(self.node, self.srv.Calibrate, 'calibrate',
-                                                 START_TIMEOUT_SEC)
+                                                 STARTUP_TIMEOUT_SEC)
         self.clear_client = wait_for_service(self.node, self.trigger, 'clear_readings',
                                              TIMEOUT_SEC)
-        assert spin_until(self.node, lambda: self.readings_pub.get_subscription_count() > 0,
-                          TIMEOUT_SEC)
+        # Both volatile: what is sent before they match is lost.
+        assert wait_for_matches(self.node, [(self.readings_pub, 1), (self.progress_sub, 1)],
+                                STARTUP_TIMEOUT_SEC)
         return self
 
     def publish(self, readings, sequences=None, peak_std=None):
@@ -162,7 +162,7 @@ def test_calibrator_collects_refuses_bad_input_and_calibrates(ros_processes, ros
     first = node.calibrate_client.call_async(srv.Calibrate.Request())
     running = spin_until(ros_node, lambda: any(
         p.state == msg.CalibrationProgress.RUNNING and p.iteration >= 1
-        for p in node.progress), START_TIMEOUT_SEC)   # the first iteration: slow under load
+        for p in node.progress), STARTUP_TIMEOUT_SEC)   # the first iteration: slow under load
     assert running and not first.done()
     second = node.calibrate()
     cleared = node.clear()
@@ -239,7 +239,7 @@ def test_a_crash_and_restart_lose_and_duplicate_nothing(ros_processes, ros_node,
     # Discovery may still list the killed node's endpoints for a while, so the new one may
     # not be matched yet, and the new process may still be starting: send again until it
     # reports them all (copies are ignored anyway).
-    for _ in range(int(START_TIMEOUT_SEC / 2.0)):
+    for _ in range(int(STARTUP_TIMEOUT_SEC / 2.0)):
         node.publish(readings[15:])                  # 15-19 again: re-delivered copies
         if node.wait_for_readings(len(readings), timeout_sec=2.0):
             break
@@ -269,6 +269,6 @@ def test_bad_parameters_stop_the_node_at_start_with_a_message(ros_processes, tmp
     process = ros_processes.start(
         'calibrator', '--ros-args', '-p', f'dataset_file:={tmp_path / "d.jsonl"}',
         '-p', f'{parameter}:={value}', name='calibrator')
-    assert process.wait(START_TIMEOUT_SEC) == 2
+    assert process.wait(STARTUP_TIMEOUT_SEC) == 2
     output = process.output()
     assert message in output and 'Traceback' not in output
