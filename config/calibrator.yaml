@@ -33,3 +33,9 @@
     position_limits: [-1.0, 1.0]
     # Kinematic model fitted: '12' (the 12-parameter model), 'extended' or 'auto'.
     model: '12'
+    # After a restart, start from output_file when it records a successful calibration (the
+    # log says so); false: start from nominal_file.
+    resume: true
+    # Rate (Hz, > 0, <= 100) at which calibration/progress repeats the latest report while no
+    # calibration runs (the topic is also latched: transient local).
+    progress_rate_hz: 1.0

@@ -61,8 +61,9 @@ class Calibrator:
         self.published = []
         self.progress_sub = self.node.create_subscription(
             self.msg.CalibrationProgress, 'calibration/progress', self.progress.append, 100)
+        # Deep enough to hold a whole burst until the calibrator has it (reliable).
         self.readings_pub = self.node.create_publisher(
-            self.msg.SingularReading, 'singular_readings', 1000)
+            self.msg.SingularReading, 'singular_readings', 10000)
 
     def start(self):
         arguments = ['--ros-args']
@@ -79,19 +80,24 @@ class Calibrator:
                                 STARTUP_TIMEOUT_SEC)
         return self
 
-    def publish(self, readings):
-        for reading in readings:
+    def publish(self, readings, sequences=None, peak_std=None):
+        """Publish StoredReadings, numbered by `sequences` (default: unnumbered)."""
+        for n, reading in enumerate(readings):
             msg = self.msg.SingularReading()
             msg.header.stamp.sec, msg.header.stamp.nanosec = reading.stamp
             msg.released_joint = reading.released
             msg.position = [float(v) for v in reading.q]
             msg.fit_rms = reading.fit_rms
             msg.samples_used = reading.samples_used
+            if sequences is not None:
+                msg.sequence = sequences[n]
+            if peak_std is not None:
+                msg.peak_std = peak_std
             self.readings_pub.publish(msg)
 
-    def publish_raw(self, released, position, fit_rms=0.0):
+    def publish_raw(self, released, position, fit_rms=0.0, **fields):
         msg = self.msg.SingularReading(released_joint=released, position=position,
-                                       fit_rms=fit_rms)
+                                       fit_rms=fit_rms, **fields)
         msg.header.stamp.sec = 5
         self.readings_pub.publish(msg)
 
@@ -100,8 +106,8 @@ class Calibrator:
         return spin_until(self.node, lambda: any(p.readings == count for p in self.progress),
                           timeout_sec)
 
-    def calibrate(self, fixed=()):
-        request = self.srv.Calibrate.Request(fixed_parameters=list(fixed))
+    def calibrate(self, fixed=(), **fields):
+        request = self.srv.Calibrate.Request(fixed_parameters=list(fixed), **fields)
         return call_service(self.node, self.calibrate_client, request, 60.0)
 
     def clear(self):
@@ -156,7 +162,7 @@ def test_calibrator_collects_refuses_bad_input_and_calibrates(ros_processes, ros
     first = node.calibrate_client.call_async(srv.Calibrate.Request())
     running = spin_until(ros_node, lambda: any(
         p.state == msg.CalibrationProgress.RUNNING and p.iteration >= 1
-        for p in node.progress), TIMEOUT_SEC)
+        for p in node.progress), STARTUP_TIMEOUT_SEC)   # the first iteration: slow under load
     assert running and not first.done()
     second = node.calibrate()
     cleared = node.clear()
@@ -167,7 +173,7 @@ def test_calibrator_collects_refuses_bad_input_and_calibrates(ros_processes, ros
     result = first.result()
     assert result.success, result.message
     assert result.readings_used == len(readings)
-    assert 'prior d0' in result.message
+    assert 'absolute reference: prior' in result.message and result.absolute_reference == 'prior'
 
     # Published (transient local: a late subscriber gets it), written, and equal to the answer.
     published = []
@@ -231,8 +237,9 @@ def test_a_crash_and_restart_lose_and_duplicate_nothing(ros_processes, ros_node,
     node.progress.clear()
     node.start()
     # Discovery may still list the killed node's endpoints for a while, so the new one may
-    # not be matched yet: send again until it reports them all (copies are ignored anyway).
-    for _ in range(10):
+    # not be matched yet, and the new process may still be starting: send again until it
+    # reports them all (copies are ignored anyway).
+    for _ in range(int(STARTUP_TIMEOUT_SEC / 2.0)):
         node.publish(readings[15:])                  # 15-19 again: re-delivered copies
         if node.wait_for_readings(len(readings), timeout_sec=2.0):
             break
@@ -262,6 +269,6 @@ def test_bad_parameters_stop_the_node_at_start_with_a_message(ros_processes, tmp
     process = ros_processes.start(
         'calibrator', '--ros-args', '-p', f'dataset_file:={tmp_path / "d.jsonl"}',
         '-p', f'{parameter}:={value}', name='calibrator')
-    assert process.wait(TIMEOUT_SEC) == 2
+    assert process.wait(STARTUP_TIMEOUT_SEC) == 2
     output = process.output()
     assert message in output and 'Traceback' not in output

@@ -55,8 +55,12 @@ PARAMETERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: calibration/progress: one message per LM iteration, none lost by a slow reader.
 PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-#: singular_readings: deep enough for a burst of readings (a replayed log) while each is stored.
-READINGS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+#: The calibrator publishes its progress latched: a late subscriber (``ros2 topic echo --once``)
+#: gets the latest report at once; PROGRESS_QOS readers match it.
+PROGRESS_PUBLISHER_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: singular_readings: deep enough for a 10 s burst at 1000 readings/s while a group commit runs.
+READINGS_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
 STATE_NAMES = {CalibrationProgress.IDLE: 'IDLE', CalibrationProgress.COLLECTING: 'COLLECTING',
                CalibrationProgress.RUNNING: 'RUNNING', CalibrationProgress.SUCCEEDED: 'SUCCEEDED',
