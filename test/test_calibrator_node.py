@@ -165,7 +165,7 @@ def test_calibrator_collects_refuses_bad_input_and_calibrates(ros_processes, ros
     result = first.result()
     assert result.success, result.message
     assert result.readings_used == len(readings)
-    assert 'prior d0' in result.message
+    assert 'absolute reference: prior' in result.message
 
     # Published (transient local: a late subscriber gets it), written, and equal to the answer.
     published = []

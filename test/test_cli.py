@@ -77,7 +77,7 @@ def test_solve_prints_the_result_and_writes_a_loadable_yaml(tmp_path, dataset, c
     assert main(['solve', str(dataset), '--nominal', str(NOMINAL_FILE), '--references',
                  str(references), '--noise', '1e-6', '--out', str(out)]) == 0
     printed = capsys.readouterr().out
-    assert '48 readings' in printed and 'absolute reference: prior d0' in printed
+    assert '48 readings' in printed and 'absolute reference: prior' in printed
     assert 'd01        mm' in printed
     # The same fit as calibrate() itself on those readings.
     readings = ReadingDataset(dataset).calibration_readings()
@@ -163,7 +163,7 @@ def test_calibrate_and_watch_talk_to_the_node(ros_processes, ros_node, tmp_path)
     assert watch.wait(TIMEOUT_SEC) == 0, watch.output()
     printed = client.output()
     assert 'calibration succeeded: calibrated from 48 readings' in printed
-    assert 'absolute reference: fixed d0' in printed
+    assert 'absolute reference: held' in printed
     assert 'd01        mm' in printed and '(fixed)' in printed
     watched = watch.output()
     assert '[RUNNING] readings 48, iteration 1,' in watched

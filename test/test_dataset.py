@@ -175,7 +175,7 @@ def test_solve_is_deterministic(noisy_fit):
 
 def test_calibrated_yaml_loads_back_exactly_with_its_figures(tmp_path, noisy_fit):
     settings, result, _ = noisy_fit
-    assert result.success and result.reference == 'prior d0'
+    assert result.success and result.reference == 'prior'
     path = tmp_path / 'out' / 'calibrated.yaml'
     write_calibrated_yaml(path, result, settings, dataset=tmp_path / 'd.jsonl',
                           initial_source=NOMINAL_FILE)
@@ -190,7 +190,7 @@ def test_calibrated_yaml_loads_back_exactly_with_its_figures(tmp_path, noisy_fit
     assert block['condition_number'] == result.condition_number
     assert block['source_dataset'] == str((tmp_path / 'd.jsonl').resolve())
     assert block['priors']['d01']['value'] == float(true_robot().d0[0])
-    assert block['noise_std'] == 1e-6 and block['reference'] == 'prior d0'
+    assert block['noise_std'] == 1e-6 and block['reference'] == 'prior'
     datetime.datetime.fromisoformat(block['date'])
     assert not list(path.parent.glob('.*.tmp'))
 
@@ -219,7 +219,7 @@ def test_solve_settings_validate_and_explain(tmp_path):
 
 def test_solve_refuses_too_few_readings_clearly():
     readings = [r.reading() for r in stored_readings()[:5]]
-    with pytest.raises(CalibrationError, match='5 readings .* need at least 12'):
+    with pytest.raises(CalibrationError, match='5 readings .* need at least 11'):
         solve(readings, KinematicParameters.from_yaml(NOMINAL_FILE), solve_settings())
 
 

@@ -71,7 +71,14 @@ def result_summary(result):
         f'readings used: {result.readings_used}, iterations: {result.iterations}',
         f'RMS residual: {result.rms_residual * 1e6:.4g} um',
         f'condition number: {result.condition_number:.4g}',
-        f'absolute reference: {result.reference}',
+        f'absolute reference: {result.reference}'
+        + (f' ({result.reference_note})' if result.reference_note else ''),
+        'model adequacy: ' + ('not tested (reading precision unknown)' if result.adequate is None
+                              else f'{"adequate" if result.adequate else "INADEQUATE"} '
+                                   f'(chi-square {result.chi2:.4g} for {result.dof} dof, '
+                                   f'p = {result.adequacy_p_value:.3g})'),
     ]
+    lines += [f'set aside: reading {index} (residual {residual * 1e6:+.1f} um)'
+              for index, residual in result.excluded]
     lines += [f'warning: {warning}' for warning in result.warnings]
     return '\n'.join(lines)

@@ -36,6 +36,8 @@ import yaml
 #: Reading weight (m) used when the encoder noise is unknown; the covariance is then scaled
 #: by the reduced chi-square of the fit.
 UNKNOWN_NOISE_SCALE = 1e-6
+#: Residual (m) given to a reading the trial parameters cannot produce (no singular reading).
+UNPRODUCIBLE_RESIDUAL = 0.1
 #: Condition number (column-scaled weighted Jacobian) above which a result carries a warning.
 CONDITION_WARNING = 1e4
 #: Condition number beyond which the problem counts as rank-deficient (no covariance).
@@ -299,10 +301,17 @@ class _Problem:
             return self.cache[key]
         k = self.full(x)
         params = KinematicParameters.from_vector(k)
-        folds = solve_folds(params, self.released, self.q_locked, warm=self.folds)
+        folds = solve_folds(params, self.released, self.q_locked, warm=self.folds,
+                            allow_invalid=True)
         self.folds = folds
         residual, jac = observation_system(k, folds, self.measured, self.sigma, self.priors,
                                            self.references)
+        invalid = np.flatnonzero(~folds.valid)
+        if invalid.size:
+            # No singular reading here: a large, flat residual, so that one reading the
+            # parameters cannot produce neither blocks a step nor pulls the fit.
+            residual[invalid] = UNPRODUCIBLE_RESIDUAL / self.sigma[invalid]
+            jac[invalid] = 0.0
         result = residual, jac @ self.basis
         self.cache = {key: result}
         return result
@@ -321,7 +330,7 @@ class _Problem:
         cost = 0.5 * float(residual @ residual)
         self.counter['costs'].append(cost)
         if self.progress is not None:
-            rms = float(np.sqrt(np.mean((self.folds.q_star - self.measured) ** 2)))
+            rms = float(np.sqrt(np.nanmean((self.folds.q_star - self.measured) ** 2)))
             self.progress(self.counter['iterations'], cost, rms)
         return jac
 
@@ -411,7 +420,7 @@ def _reference(fixed, priors, references, height_prior_std):
                 'value, which no measurement established: it is known only as well as the '
                 'initial parameters are', False)
     if height_prior_std is not None:
-        return ('held', f'absolute height known only to the initial parameters\' tolerance '
+        return ('held', "absolute height known only to the initial parameters' tolerance "
                 f'({height_prior_std * 1e3:.3g} mm): the common d0 is held at its initial '
                 'value and that tolerance is added to the covariance', True)
     return ('none', 'absolute height not fixed: the common d0 shift is only weakly determined '
@@ -550,12 +559,8 @@ class _Context:
     height_prior_std: float
 
 
-def _least_squares(problem, x0, max_iterations, **robust):
-    """Run one fit of `problem` from x0: LM, or TRF with a robust `loss` / `f_scale`."""
-    if robust:
-        return least_squares(problem.fun, x0, jac=problem.jac, method='trf', x_scale='jac',
-                             ftol=1e-12, xtol=1e-12, gtol=1e-12,
-                             max_nfev=2 * max_iterations, **robust)
+def _least_squares(problem, x0, max_iterations):
+    """Run one Levenberg-Marquardt fit of `problem` from x0."""
     return least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale='jac',
                          ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=2 * max_iterations)
 
@@ -596,20 +601,15 @@ def _set_aside_gross_errors(problem, solution, kept, problem_of, precision_known
     """
     Return (kept indices, problem, solution) after setting aside readings with gross errors.
 
-    A robust pass (soft-L1 loss at the robust residual scale, annealed down) finds the fit
+    A robust pass (graduated Cauchy-reweighted fits, :func:`_robust_fit`) finds the fit
     the bulk of the readings agree on; readings beyond OUTLIER_SIGMA robust sigma there are
     set aside and a plain LM refits the others, repeated while new ones appear. Setting aside
     more than MAX_EXCLUDED_FRACTION of the readings is refused: the fit on all is returned.
     """
     limit = int(math.floor(MAX_EXCLUDED_FRACTION * total))
     for _ in range(rounds):
-        x = solution.x
         try:
-            for _ in range(3):     # anneal the robust scale towards the bulk's
-                residual = problem.evaluate(x)[0][:problem.measured.size]
-                scale = robust_scale(residual, precision_known)
-                x = _least_squares(problem, x, max_iterations, loss='soft_l1',
-                                   f_scale=scale).x
+            x = _robust_fit(problem, solution.x, precision_known, max_iterations)
             residual = problem.evaluate(x)[0][:problem.measured.size]
         except (KinematicsError, ValueError):
             return kept, problem, solution     # the robust fit left the valid range
@@ -623,6 +623,36 @@ def _set_aside_gross_errors(problem, solution, kept, problem_of, precision_known
         if not _Screen(problem, solution, precision_known).suspects.size:
             break
     return kept, problem, solution
+
+
+def _robust_fit(problem, x, precision_known, max_iterations, shrink=0.25, steps=12):
+    """
+    Return the fit the bulk of the readings agree on, by graduated reweighted LM fits.
+
+    Iteratively reweighted least squares with the Cauchy loss: each reading's std is scaled
+    by sqrt(1 + (r / s)^2) at the current residual r (weighted units), then a plain LM refits.
+    The loss scale s starts at the robust scale of the residuals at x and shrinks by `shrink`
+    per step, never below the robust scale of the current residuals (:func:`robust_scale`),
+    until it reaches it; each fit starts from the last: the
+    readings that agree take over from those with gross errors step by step. The problem's
+    weights are restored before returning.
+    """
+    sigma = problem.sigma.copy()
+    f_scale = math.inf
+    try:
+        for _ in range(steps):
+            problem.sigma, problem.cache = sigma, {}
+            residual = problem.evaluate(x)[0][:problem.measured.size]
+            bulk = robust_scale(residual, precision_known)
+            if f_scale <= bulk:
+                break          # the loss scale has reached the bulk's own scale
+            f_scale = max(shrink * f_scale, bulk) if math.isfinite(f_scale) else bulk
+            problem.sigma = sigma * np.sqrt(1.0 + (residual / f_scale) ** 2)
+            problem.cache = {}
+            x = _least_squares(problem, x, max_iterations).x
+    finally:
+        problem.sigma, problem.cache = sigma, {}
+    return x
 
 
 def _unproducible(readings, params, error):
@@ -662,7 +692,6 @@ def _summarise(problem, solution, kept, context):
         residual, jac = problem.evaluate(x)
     except (KinematicsError, ValueError) as error:
         raise CalibrationError(f'calibration ended at invalid parameters: {error}') from None
-    n_params = len(PARAMETER_NAMES)
     params = KinematicParameters.from_vector(problem.full(x))
     differences = problem.folds.q_star - problem.measured
     residuals = np.full(len(context.readings), np.nan)
@@ -749,6 +778,11 @@ def _verdict(solution, problem, kept, rank_deficient, condition, weak, excluded,
         return False, (f'rank-deficient problem (condition number {condition:.3g}): the '
                        f'readings do not determine {describe_direction(weak)}; add releases of '
                        'other joints and locked levels, or hold parameters fixed')
+    unproducible = [int(kept[j]) for j in np.flatnonzero(~problem.folds.valid)]
+    if unproducible:
+        return False, (f'readings {unproducible} cannot be produced by the final parameters '
+                       '(no singular reading for their locked readings) and could not be set '
+                       f'aside (at most {MAX_EXCLUDED_FRACTION:.0%} of the readings)' + aside)
     if solution.status <= 0:
         return False, status + aside
     if adequate is False:
@@ -766,7 +800,7 @@ def _verdict(solution, problem, kept, rank_deficient, condition, weak, excluded,
             f'RMS residual {rms * 1e6:.4g} um exceeds {RESIDUAL_CEILING * 1e6:g} um, more than '
             'singular readings of a robot the model represents carry (reading precision '
             'unknown): the readings contain gross errors or the robot has errors the model '
-            "cannot represent; give noise_std or per-reading std to test the model, try the "
+            'cannot represent; give noise_std or per-reading std to test the model, try the '
             "extended model (model='extended')"
             + (f', or free a held parameter ({", ".join(context.fixed)})'
                if context.fixed else '') + aside)

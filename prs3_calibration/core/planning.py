@@ -220,7 +220,11 @@ class AccuracyPrediction:
 
 def _free_indices(fixed):
     fixed_index = {parameter_index(n) for n in fixed}
-    return np.array([i for i in range(12) if i not in fixed_index])
+    free = np.array([i for i in range(len(PARAMETER_NAMES)) if i not in fixed_index], dtype=int)
+    if not free.size:
+        raise ValueError(f'all {len(PARAMETER_NAMES)} parameters are fixed: nothing to plan '
+                         'for; hold fewer of ' + ' '.join(PARAMETER_NAMES))
+    return free
 
 
 def _pose_weights(space, free):
@@ -277,9 +281,9 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
     """
     if criterion not in ('pose', 'd-optimal'):
         raise ValueError(f"criterion must be 'pose' or 'd-optimal', got {criterion!r}")
+    free = _free_indices(fixed)
     candidates = candidate_configurations(params) if candidates is None else candidates
     space = workspace(params) if space is None else space
-    free = _free_indices(fixed)
     rows = _observation_rows(params, candidates, noise_std, None, ())[:, free]
     extra = _observation_rows(params, Plan(np.zeros(0, int), np.zeros((0, 2))), noise_std,
                               priors, references)[:, free] if (priors or references) else None

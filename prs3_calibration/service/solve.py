@@ -28,7 +28,8 @@ import os
 from pathlib import Path
 
 import numpy as np
-from prs3_calibration.core.calibration import calibrate, load_references
+from prs3_calibration.core.calibration import calibrate, DEFAULT_HEIGHT_PRIOR_STD
+from prs3_calibration.core.calibration import load_references
 from prs3_calibration.core.model import parameter_index, PARAMETER_NAMES
 
 #: LM iterations (Jacobian evaluations) allowed per calibration.
@@ -43,6 +44,8 @@ class SolveSettings:
     `fixed` names parameters held at the initial values; `priors` {name: (value, std)} and
     `references` (HeightReference items) come from `reference_file`; `noise_std` is the encoder
     noise (m) or None when unknown (the covariance is then scaled by the fit's chi-square).
+    `height_prior_std` (m, default 1 mm; None: not held) is the tolerance to which the initial
+    parameters' common height is held when no absolute reference fixes it.
     """
 
     fixed: tuple = ()
@@ -51,11 +54,13 @@ class SolveSettings:
     noise_std: float = None
     reference_file: str = None
     max_iterations: int = DEFAULT_MAX_ITERATIONS
+    height_prior_std: float = DEFAULT_HEIGHT_PRIOR_STD
 
     def with_fixed(self, fixed):
         """Return these settings with `fixed` (names, validated) held instead."""
         return solve_settings(fixed, self.reference_file, self.noise_std, self.max_iterations,
-                              loaded=(self.priors, self.references))
+                              loaded=(self.priors, self.references),
+                              height_prior_std=self.height_prior_std)
 
     def describe(self):
         """Return a one-line description (held parameters, reference, noise)."""
@@ -91,13 +96,16 @@ def checked_fixed(names, what='fixed parameters'):
 
 
 def solve_settings(fixed=(), reference_file=None, noise_std=None,
-                   max_iterations=DEFAULT_MAX_ITERATIONS, loaded=None):
+                   max_iterations=DEFAULT_MAX_ITERATIONS, loaded=None,
+                   height_prior_std=DEFAULT_HEIGHT_PRIOR_STD):
     """
     Return validated :class:`SolveSettings`; raise ValueError with a clear message.
 
     `reference_file`: YAML for :func:`prs3_calibration.core.calibration.load_references` (None or
     '' for none). `noise_std`: encoder noise (m), > 0, or None / 0 for unknown.
     `max_iterations` >= 1. `loaded` (priors, references) skips reading the file again.
+    `height_prior_std`: tolerance (m, > 0) of the held common height without an absolute
+    reference, default 1 mm; None or 0: not held.
     """
     fixed = checked_fixed(fixed)
     if noise_std is not None:
@@ -108,6 +116,16 @@ def solve_settings(fixed=(), reference_file=None, noise_std=None,
     if (isinstance(max_iterations, bool) or not isinstance(max_iterations, int)
             or max_iterations < 1):
         raise ValueError(f'max_iterations must be an integer >= 1, got {max_iterations!r}')
+    if height_prior_std is not None:
+        try:
+            height_prior_std = float(height_prior_std)
+        except (TypeError, ValueError):
+            raise ValueError(f'height_prior_std must be >= 0 m (0: not held), got '
+                             f'{height_prior_std!r}') from None
+        if not math.isfinite(height_prior_std) or height_prior_std < 0.0:
+            raise ValueError(f'height_prior_std must be >= 0 m (0: not held), got '
+                             f'{height_prior_std!r}')
+        height_prior_std = height_prior_std or None
     reference_file = str(reference_file) if reference_file else None
     if loaded is not None:
         priors, references = loaded
@@ -116,7 +134,7 @@ def solve_settings(fixed=(), reference_file=None, noise_std=None,
     else:
         priors, references = {}, []
     return SolveSettings(fixed, dict(priors), tuple(references), noise_std, reference_file,
-                         max_iterations)
+                         max_iterations, height_prior_std)
 
 
 def solve(readings, initial, settings, progress=None):
@@ -129,7 +147,8 @@ def solve(readings, initial, settings, progress=None):
     """
     return calibrate(readings, initial, fixed=settings.fixed, priors=settings.priors,
                      references=settings.references, noise_std=settings.noise_std,
-                     progress=progress, max_iterations=settings.max_iterations)
+                     progress=progress, max_iterations=settings.max_iterations,
+                     height_prior_std=settings.height_prior_std)
 
 
 def parameter_layout(vector):
@@ -151,6 +170,12 @@ def result_metadata(result, settings, dataset=None, initial_source=None, date=No
         'condition_number': float(result.condition_number),
         'iterations': int(result.iterations),
         'reference': result.reference,
+        'reference_note': result.reference_note,
+        'height_prior_std': settings.height_prior_std,
+        'excluded': [{'index': index, 'residual': residual}
+                     for index, residual in result.excluded],
+        'chi2_per_dof': float(result.chi2_per_dof),
+        'adequate': result.adequate,
         'fixed': list(settings.fixed),
         'priors': {name: {'value': value, 'std': std}
                    for name, (value, std) in settings.priors.items()},
