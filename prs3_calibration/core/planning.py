@@ -238,7 +238,11 @@ class AccuracyPrediction:
 def _free_indices(fixed, model=TWELVE_PARAMETER_MODEL):
     """Return the indices of the parameters of `model` neither fixed nor held by its gauge."""
     fixed_index = {model.parameter_index(n) for n in tuple(fixed) + gauge_held_names(model)}
-    return np.array([i for i in range(model.size) if i not in fixed_index])
+    free = np.array([i for i in range(model.size) if i not in fixed_index], dtype=int)
+    if not free.size:
+        raise ValueError(f'all {model.size} parameters are fixed: nothing to plan for; hold '
+                         'fewer of ' + ' '.join(model.parameter_names))
+    return free
 
 
 def _aligned_weight(space, free):
@@ -327,9 +331,9 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
     params = _in_model(params, model)
     gauge = gauge_held_names(params.model)
     fixed = tuple(n for n in fixed if n not in gauge)
+    free = _free_indices(fixed, params.model)   # before the (slow) candidates: fail fast
     candidates = candidate_configurations(params) if candidates is None else candidates
     space = workspace(params) if space is None else space
-    free = _free_indices(fixed, params.model)
     rows = _observation_rows(params, candidates, noise_std, None, ())[:, free]
     extra = _observation_rows(params, Plan(np.zeros(0, int), np.zeros((0, 2))), noise_std,
                               priors, references)[:, free] if (priors or references) else None
