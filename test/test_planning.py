@@ -129,7 +129,7 @@ def test_validate_separates_the_vertical_offset(study):
     assert same.rms_position <= 1e-12 and same.rms_orientation <= 1e-12
     # The weak direction without a reference (a common d0 shift with matching l, gamma, r_p)
     # lifts the platform almost uniformly (DESIGN 4): the relative error is small.
-    result = calibrate(readings_of(true, study['plan']), NOMINAL)
+    result = calibrate(readings_of(true, study['plan']), NOMINAL, height_prior_std=None)
     weak = result.weak_direction / np.mean(result.weak_direction[9:])
     shifted = KinematicParameters.from_vector(true.as_vector() + 1e-4 * weak)
     report = validate(shifted, true)

@@ -626,8 +626,9 @@ def _set_aside_gross_errors(problem, solution, kept, problem_of, precision_known
 
     A robust pass (graduated Cauchy-reweighted fits, :func:`_robust_fit`) finds the fit
     the bulk of the readings agree on; readings beyond OUTLIER_SIGMA robust sigma there are
-    set aside and a plain LM refits the others, repeated while new ones appear. Setting aside
-    more than MAX_EXCLUDED_FRACTION of the readings is refused: the fit on all is returned.
+    set aside (with the precision unknown, only those also beyond RESIDUAL_CEILING) and a plain
+    LM refits the others, repeated while new ones appear. Setting aside more than
+    MAX_EXCLUDED_FRACTION of the readings is refused: the fit on all is returned.
     """
     limit = int(math.floor(MAX_EXCLUDED_FRACTION * total))
     for _ in range(rounds):
@@ -637,7 +638,13 @@ def _set_aside_gross_errors(problem, solution, kept, problem_of, precision_known
         except (KinematicsError, ValueError):
             return kept, problem, solution     # the robust fit left the valid range
         scale = robust_scale(residual, precision_known)
-        bad = np.flatnonzero(np.abs(residual) > OUTLIER_SIGMA * scale)
+        gross = np.abs(residual) > OUTLIER_SIGMA * scale
+        if not precision_known:
+            # With no stated precision, a gross error is one no encoder reading error explains:
+            # tens of micrometres off is a misfit of the model (a wrongly held parameter, a
+            # robot the model cannot represent), which setting readings aside would hide.
+            gross &= np.abs(problem.folds.q_star - problem.measured) > RESIDUAL_CEILING
+        bad = np.flatnonzero(gross)
         if bad.size == 0 or total - kept.size + bad.size > limit:
             return kept, problem, solution
         kept = np.delete(kept, bad)
