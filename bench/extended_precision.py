@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-An extended-precision (np.longdouble) solve of the fold equations, written from DESIGN.md 2-3.
+An extended-precision (np.longdouble) solve of the fold equations, written from docs/design.md 2-3.
 
 It shares no code with the package, so tests and benchmarks use it as an independent reference
 for singular readings (eps ~1e-19 instead of ~2e-16).
@@ -21,7 +21,7 @@ for singular readings (eps ~1e-19 instead of ~2e-16).
 
 import numpy as np
 
-#: LOCKED[i]: the locked joints when joint i is released (DESIGN order).
+#: LOCKED[i]: the locked joints when joint i is released (the docs/design.md order).
 LOCKED = ((1, 2), (0, 2), (0, 1))
 
 

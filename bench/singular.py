@@ -22,11 +22,11 @@ All in one run on the nominal robot, over releases with unequal locks in the rea
   single and a batch of 100 readings with their derivatives;
 - the bisection baseline at the tolerance where its accuracy is closest to the fold solve's;
   both errors are measured against an extended-precision (np.longdouble) solve of the fold
-  equations, written here from DESIGN.md 2-3;
+  equations, written here from docs/design.md 2-3;
 - the FDS, single and batched.
 
 Times are medians of repeated runs (time.perf_counter). Printed ratios against the bisection run
-in this process, with the targets of issue 3: warm >= 30x, cold >= 1x, warm batch of 100 with
+in this process, with its targets: warm >= 30x, cold >= 1x, warm batch of 100 with
 derivatives < 50 ms. Run from the repository root: ``python3 -m bench.singular``.
 """
 

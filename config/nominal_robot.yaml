@@ -14,5 +14,5 @@ d0:
 - 0.1
 - 0.1
 - 0.1
-description: 'Design-drawing 3-PRS robot (DESIGN.md section 6): the calibrator starts
+description: 'Design-drawing 3-PRS robot (docs/design.md section 6): the calibrator starts
   here.'

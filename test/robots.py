@@ -25,7 +25,7 @@ DEG = math.pi / 180.0
 ASYMMETRIC = KinematicParameters(118 * DEG, 241 * DEG, 0.101, (0.298, 0.302, 0.300),
                                  (29.5 * DEG, 30.5 * DEG, 30.2 * DEG), (0.099, 0.101, 0.1))
 
-#: A perturbation of a few mm / tenths of a degree (DESIGN order).
+#: A perturbation of a few mm / tenths of a degree (the docs/design.md order).
 PERTURBATION = np.array([0.3 * DEG, -0.2 * DEG, 1.5e-3, 2e-3, -1.5e-3, 1e-3,
                          0.3 * DEG, -0.2 * DEG, 0.25 * DEG, 2e-3, -1e-3, 1.5e-3])
 

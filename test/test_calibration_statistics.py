@@ -218,7 +218,7 @@ def test_without_reference_the_common_height_stays_at_the_initial_value(default_
         DEFAULT_HEIGHT_PRIOR_STD, rel=1e-9)
     free = calibrate(readings, NOMINAL, noise_std=NOISE, height_prior_std=None)
     assert free.reference == 'none'
-    # Unheld, the readings move the common height further than nominal's error (issue 12).
+    # Unheld, the readings move the common height further than nominal's error.
     assert abs(np.mean(free.parameters.d0) - np.mean(truth.d0)) > nominal_error
     with pytest.raises(CalibrationError, match='height_prior_std must be > 0 m'):
         calibrate(readings, NOMINAL, height_prior_std=0.0)

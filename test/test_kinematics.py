@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Test the FDS and IDS against the model equations of DESIGN.md section 2, written out here anew.
+Test the FDS and IDS against the model equations of docs/design.md section 2, written anew.
 
 Configurations are generated honestly on two robots (the nominal one and one with every leg
 different): random platform poses that the IDS accepts, and random encoder triples in the
@@ -35,7 +35,7 @@ from test_model import asymmetric
 ROUND_TRIP_TOLERANCE = 1e-12
 #: Backward error of an FDS solution in f (m^2): ~30 ulp of |a_i - a_j|^2 ~ 0.03 m^2.
 RESIDUAL_BACKWARD_ERROR = 1e-16
-#: Reading band of the locked joints (m), DESIGN.md section 6.
+#: Reading band of the locked joints (m), docs/design.md section 6.
 BAND = (0.22, 0.31)
 PAIRS = ((0, 1), (1, 2), (2, 0))
 
@@ -45,7 +45,7 @@ def robots():
     return {'nominal': KinematicParameters.nominal(), 'asymmetric': asymmetric()}
 
 
-# -- the model, written from DESIGN.md section 2 --------------------------------------------------
+# -- the model, written from docs/design.md section 2 ------------------------------------
 def _angles(params):
     k = params.as_vector()
     return np.array([0.0, k[0], k[1]]), k[2], k[3:6], k[6:9], k[9:12]
@@ -332,7 +332,7 @@ def test_fds_finds_the_unique_working_mode_solution(robot):
     """
     Brute force: the FDS result is the one solution in the box with det(df/dlam) > 0.
 
-    And where the FDS rejects a triple of the band, no such solution exists (DESIGN.md 2).
+    And where the FDS rejects a triple of the band, no such solution exists (docs/design.md 2).
     """
     name, params = robot['name'], robot['params']
     for q in robot['accepted'][:10]:

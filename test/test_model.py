@@ -15,7 +15,7 @@
 """
 Test KinematicParameters: vector order, validation, YAML round trip, equality and display.
 
-The expected values are the specification (DESIGN.md sections 2 and 6), never values the code
+The expected values are the specification (docs/design.md sections 2 and 6), never values the code
 computes.
 """
 

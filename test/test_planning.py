@@ -15,7 +15,7 @@
 """
 Tests of measurement planning and of the honesty of the reported uncertainty.
 
-The Monte Carlo study (issue 4): 1 um encoder noise on every reading, the nominal robot
+The Monte Carlo study: 1 um encoder noise on every reading, the nominal robot
 perturbed by a few mm / tenths of a degree, d01 known from homing, the optimal plan of 48.
 """
 
@@ -73,7 +73,7 @@ def test_monte_carlo_pose_error_matches_prediction_and_target(study):
     predicted = study['prediction'].position_rms
     assert monte_carlo <= 1.4 * predicted, (monte_carlo, predicted)
     assert monte_carlo >= predicted / 1.4, (monte_carlo, predicted)
-    assert monte_carlo <= 8e-6, monte_carlo       # issue 4: N = 48, d01 known, 1 um noise
+    assert monte_carlo <= 8e-6, monte_carlo       # target: N = 48, d01 known, 1 um noise
 
 
 def test_optimal_plan_beats_grid_and_d_optimal(study):
@@ -128,7 +128,7 @@ def test_validate_separates_the_vertical_offset(study):
     same = validate(true, true)
     assert same.rms_position <= 1e-12 and same.rms_orientation <= 1e-12
     # The weak direction without a reference (a common d0 shift with matching l, gamma, r_p)
-    # lifts the platform almost uniformly (DESIGN 4): the relative error is small.
+    # lifts the platform almost uniformly (docs/design.md section 4): the relative error is small.
     result = calibrate(readings_of(true, study['plan']), NOMINAL, height_prior_std=None)
     weak = result.weak_direction / np.mean(result.weak_direction[9:])
     shifted = KinematicParameters.from_vector(true.as_vector() + 1e-4 * weak)

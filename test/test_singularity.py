@@ -13,13 +13,14 @@
 # limitations under the License.
 
 """
-Test the singular readings (DESIGN.md section 3) on the nominal and an asymmetric robot.
+Test the singular readings (docs/design.md section 3) on the nominal and an asymmetric robot.
 
 The fold solve is checked against the paper's bisection, against an extended-precision solve of
 the fold equations written here, against the loop closing just below and not just above it,
 against central finite differences of its derivatives and against exact identities of the model
 (offsets, scaling, the symmetries of the nominal robot). The paper's geometric picture of the
-singularity holds only for equal locks on a symmetric robot, so it is not a test (DESIGN.md 3).
+singularity holds only for equal locks on a symmetric robot, so it is not a test
+(docs/design.md section 3).
 """
 
 import math
@@ -39,7 +40,7 @@ from test_kinematics import (
 LOCKED = ((1, 2), (0, 2), (0, 1))
 #: Accuracy the fold solve reaches (m): a few ulp of q* ~ 0.35 m (ulp 5.6e-17 m).
 FOLD_ACCURACY = 1e-15
-#: Agreement required between the fold solve and the bisection at tol 1e-13 (m), issue 3.
+#: Agreement required between the fold solve and the bisection at tol 1e-13 (m).
 BISECTION_AGREEMENT = 1e-12
 #: Perturbation of the parameters for warm starts, as between LM iterations (m, rad).
 WARM_PERTURBATION = 1e-4

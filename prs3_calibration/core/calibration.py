@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Identification of the 12 parameters from singular readings (DESIGN.md section 4).
+Identification of the 12 parameters from singular readings (docs/design.md section 4).
 
 Levenberg-Marquardt (scipy.optimize.least_squares, MINPACK) on the residuals
 predicted - measured singular reading, with the analytic envelope Jacobian and fold solves

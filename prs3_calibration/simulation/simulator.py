@@ -15,7 +15,7 @@
 """
 The physical robot for the simulation: one release under gravity, and the encoder model.
 
-A release (DESIGN.md section 5): two joints locked, the third released; gravity pivots the
+A release (docs/design.md section 5): two joints locked, the third released; gravity pivots the
 platform down, the released joint extends to its fold (the singular reading), then retracts.
 
 Mechanics. With two joints locked the loop has one degree of freedom: a smooth curve in the
