@@ -272,3 +272,23 @@ def test_bad_parameters_stop_the_node_at_start_with_a_message(ros_processes, tmp
     assert process.wait(STARTUP_TIMEOUT_SEC) == 2
     output = process.output()
     assert message in output and 'Traceback' not in output
+
+
+def test_without_a_reference_the_common_height_stays_at_the_initial_value(
+        ros_processes, ros_node, messages, tmp_path):
+    """The default plan, 1 um noise, from nominal, no reference: the height is held, and said."""
+    from synthetic_readings import true_robot
+
+    readings = stored_readings(noise_std=NOISE_STD, seed=3)
+    calibrator = Calibrator(ros_processes, ros_node, messages, tmp_path,
+                            nominal_file=NOMINAL_FILE).start()
+    calibrator.publish(readings)
+    assert calibrator.wait_for_readings(len(readings)), ros_processes.report()
+    result = calibrator.calibrate()
+    assert result.success, result.message
+    assert result.absolute_reference == 'held'
+    assert 'initial' in result.reference_note and 'tolerance' in result.reference_note
+    nominal = KinematicParameters.from_yaml(NOMINAL_FILE)
+    truth = true_robot()
+    common_error = abs(np.mean(vector(result.parameters)[9:]) - np.mean(truth.d0))
+    assert common_error <= abs(np.mean(nominal.d0) - np.mean(truth.d0)) + 1e-12
