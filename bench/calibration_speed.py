@@ -20,13 +20,13 @@ matches the 12-parameter model (bench.calibration's perturbation), on N random f
 releases, N = 12, 48, 150, 500, 1000 (``--quick``: 12, 48, 150, and only one residual
 evaluation of the paper pipeline, whose whole fit takes minutes). Printed per N: wall and CPU
 seconds of calibrate(); the ratio against (a) the paper's pipeline (bisection + finite-
-difference LM, bench.calibration.PaperPipeline) run on its own 12-reading plan (noise-free,
-12 free parameters), and (b) a plain scipy least_squares(method='trf') with the analytic
-envelope Jacobian and no diagnostics, run here on the same readings; the share of calibrate()
-spent in diagnostics (screening, covariance, adequacy: _Screen, _set_aside_gross_errors,
-_summarise); and the growth of the CPU time per doubling of N. Targets: 48 readings <= 50 ms,
-1000 <= 0.5 s, growth <= 2x per doubling, diagnostics <= 20 %. Without ``--quick`` also the optimal 48-release plan
-(``prs3-calib plan --count 48``: candidates, working space, selection), target <= 5 s.
+difference LM, bench.calibration.PaperPipeline) run on its own 12-reading plan (noise-free, 12
+free parameters), and (b) a plain scipy least_squares(method='trf') with the analytic envelope
+Jacobian and no diagnostics, run here on the same readings; the share of calibrate() spent in
+diagnostics (screening, covariance, adequacy: _Screen, _set_aside_gross_errors, _summarise);
+and the growth of the CPU time per doubling of N. Targets: 48 readings <= 50 ms, 1000 <= 0.5 s,
+growth <= 2x per doubling, diagnostics <= 20 %. Without ``--quick`` also the optimal 48-release
+plan (``prs3-calib plan --count 48``: candidates, working space, selection), target <= 5 s.
 
 Run from the repository root: ``python3 -m bench.calibration_speed [--quick]``.
 """
