@@ -144,8 +144,12 @@ def test_too_few_readings_is_refused():
 def test_unproducible_readings_are_named():
     readings = readings_of(NOMINAL, paper_plan(NOMINAL))
     readings[4] = Reading(1, [0.60, 0.9, 0.60])       # locked far beyond reach
-    with pytest.raises(CalibrationError, match=r'readings \[4\] cannot be produced'):
-        calibrate(readings, NOMINAL)
+    # Not an exception: the fit runs with a flat residual there, and the result names it (with
+    # 12 readings for 12 parameters it cannot be set aside).
+    result = calibrate(readings, NOMINAL)
+    assert not result.success
+    assert 'readings [4] cannot be produced' in result.message
+    assert 'could not be set aside' in result.message
 
 
 def test_gross_outlier_is_set_aside_by_name(unequal_plans):

@@ -430,7 +430,7 @@ def _reference(fixed, priors, references, height_prior_std):
                 'value, which no measurement established: it is known only as well as the '
                 'initial parameters are', False)
     if height_prior_std is not None:
-        return ('held', 'absolute height known only to the tolerance of the initial parameters '
+        return ('held', "absolute height known only to the initial parameters' tolerance "
                 f'({height_prior_std * 1e3:.3g} mm): the common d0 is held at its initial '
                 'value and that tolerance is added to the covariance', True)
     return ('none', 'absolute height not fixed: the common d0 shift is only weakly determined '
