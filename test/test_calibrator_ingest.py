@@ -102,15 +102,14 @@ def test_requests_exclude_readings_carry_references_and_fail_with_the_kept_figur
     assert np.all(np.isnan(vector(response.std_dev)))
     assert response.absolute_reference == 'none' and response.reference_note
 
-    # Reading 49 is one the model cannot produce: named, with how to leave it out.
+    # Reading 49 is one the model cannot produce: the robust fit sets it aside, named.
     readings = stored_readings(noise_std=NOISE_STD, seed=9)
     node.publish(readings)
     node.publish_raw(0, [0.0, 0.0, 0.0])
     assert node.wait_for_readings(len(readings) + 1)
     response = node.calibrate()
-    assert not response.success
-    assert 'reading number(s) 49' in response.message
-    assert 'exclude_readings: [49]' in response.message
+    assert response.success, response.message
+    assert 'set aside' in response.message and '49' in response.message, response.message
 
     d01 = float(true_robot().d0[0])
     node.progress.clear()
