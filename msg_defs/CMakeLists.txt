@@ -11,6 +11,7 @@ include(cmake/pypi_wheel_include_fix.cmake)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/KinematicParameters.msg"
+  "msg/ExtendedParameters.msg"
   "msg/SingularReading.msg"
   "msg/CalibrationProgress.msg"
   "srv/Calibrate.srv"

@@ -272,3 +272,67 @@ def test_bad_parameters_stop_the_node_at_start_with_a_message(ros_processes, tmp
     assert process.wait(STARTUP_TIMEOUT_SEC) == 2
     output = process.output()
     assert message in output and 'Traceback' not in output
+
+
+def test_the_request_names_the_model_and_auto_returns_the_simplest_adequate(
+        ros_processes, ros_node, messages, tmp_path):
+    import math
+
+    from prs3_calibration.core.extended_model import ExtendedParameters, load_parameters
+    from prs3_calibration.core.plan import Plan
+    from prs3_calibration.core.singularity import full_readings, solve_folds
+    from prs3_calibration.ros.interface import extended_vector
+    from prs3_calibration.service.dataset import checked_reading
+    from prs3_calibration.simulation.as_built import as_built
+    from synthetic_readings import true_robot
+
+    msg, _, _ = messages
+    levels = np.linspace(0.235, 0.295, 4)
+    pairs = np.array([(a, b) for a in levels for b in levels])
+    plan = Plan(np.repeat(np.arange(3), len(pairs)), np.tile(pairs, (3, 1)))
+    robot = as_built(true_robot(), np.random.default_rng(12), 3e-4, math.radians(0.2))
+    folds = solve_folds(robot, plan.released, plan.q_locked)
+    exact = full_readings(plan.released, plan.q_locked, folds.q_star)
+    readings = [checked_reading(int(j), q, (1000, 1000 * n), 1e-8, 25)
+                for n, (j, q) in enumerate(zip(plan.released, exact))]
+    # Exact readings with a declared 0.1 um precision: the 12-parameter fit of this robot as
+    # built leaves micrometre residuals (inadequate), the extended one fits.
+    node = Calibrator(ros_processes, ros_node, messages, tmp_path, noise_std=1e-7,
+                      min_readings=12).start()
+    node.publish(readings)
+    assert node.wait_for_readings(len(readings))
+
+    response = node.calibrate(model='36')
+    assert not response.success
+    assert "request model: unknown model '36'; accepted:" in response.message
+    assert "'12', 'extended', 'auto'" in response.message
+    assert not node.output.exists() and response.model == '12'
+
+    response = node.calibrate(model='auto')
+    assert response.success, response.message
+    assert response.model == 'extended' and response.adequate
+    assert 'auto: chose the extended model' in response.message
+    assert math.isfinite(response.chi2_per_dof)
+    fitted = np.array(extended_vector(response.extended_parameters))
+    assert np.all(np.isfinite(fitted))
+    assert np.all(np.isfinite(extended_vector(response.extended_std_dev)))
+    assert np.all(np.isnan(vector(response.std_dev)))
+    saved = load_parameters(node.output)
+    assert isinstance(saved, ExtendedParameters)
+    assert np.array_equal(saved.as_vector(), fitted)
+    published = []
+    ros_node.create_subscription(msg.ExtendedParameters, 'calibration/extended_parameters',
+                                 published.append, _transient_local())
+    assert spin_until(ros_node, lambda: published, TIMEOUT_SEC)
+    assert np.array_equal(extended_vector(published[0]), fitted)
+
+    # The node's model parameter answers an empty request; a restart resumes the extended file.
+    os.kill(node.process.pid, signal.SIGKILL)
+    node.process.wait(TIMEOUT_SEC)
+    node.parameters['model'] = '12'
+    node.start()
+    assert f'resuming from {node.output}' in node.process.output()
+    response = node.calibrate()
+    assert response.success, response.message
+    assert response.model == '12' and response.adequate is False
+    assert np.all(np.isnan(extended_vector(response.extended_parameters)))

@@ -78,10 +78,25 @@ def test_message_fields_match_the_ros_contract():
         'header', 'state', 'readings', 'iteration', 'cost', 'rms_residual', 'message']
     assert Calibrate.Request.get_fields_and_field_types() == {
         'fixed_parameters': 'sequence<string>', 'exclude_readings': 'sequence<uint32>',
-        'reference_file': 'string', 'references': 'string'}
+        'reference_file': 'string', 'references': 'string', 'model': 'string'}
     assert list(Calibrate.Response.get_fields_and_field_types()) == [
         'success', 'message', 'parameters', 'std_dev', 'rms_residual', 'condition_number',
-        'iterations', 'readings_used', 'absolute_reference', 'reference_note']
+        'iterations', 'readings_used', 'absolute_reference', 'reference_note', 'model',
+        'adequate', 'chi2_per_dof', 'extended_parameters', 'extended_std_dev']
+
+
+def test_extended_parameters_round_trip_in_the_extended_name_order():
+    from prs3_calibration.core.extended_model import ExtendedParameters
+    from prs3_calibration.ros.interface import extended_message, extended_vector
+
+    vector = ExtendedParameters.nominal().as_vector() + np.linspace(1e-4, 3.6e-3, 36)
+    robot = ExtendedParameters.from_vector(vector)
+    message = extended_message(robot)
+    assert np.array_equal(extended_vector(message), vector)
+    # Field by field: branch 2's rail point is a[3:6], its yaw the second yaw, and so on.
+    assert np.array_equal(message.a[3:6], robot.a[1])
+    assert np.array_equal(message.p[6:9], robot.p[2])
+    assert message.yaw[1] == robot.yaw[1] and message.d0[2] == robot.d0[2]
 
 
 def test_progress_states_are_distinct_constants():

@@ -26,9 +26,13 @@ message default of a detector that does not fill it, and NaN are stored as unkno
 runs :func:`prs3_calibration.service.solve.solve` in an executor worker thread from the kept
 parameters (the last successful calibration: after a restart the one in ``output_file`` when
 ``resume`` is true, else the nominal file), publishing ``calibration/progress`` every LM
-iteration; on success it publishes ``calibration/parameters`` (transient local) and writes
-``output_file``; on failure it keeps the previous result and answers with its figures. A
-request while one runs is refused at once. ``calibration/progress`` is transient local and
+iteration; on success it publishes ``calibration/parameters`` (a 12-parameter result) or
+``calibration/extended_parameters`` (an extended one; both transient local) and writes
+``output_file`` (either model; it reloads for ``resume``). The model fitted is the request's
+``model``, or the node's ``model`` parameter when empty; ``auto`` fits the extended model only
+when the 12-parameter one is inadequate and the readings identify it
+(:mod:`prs3_calibration.service.model_choice`); on failure it keeps the previous result and
+answers with its figures. A request while one runs is refused at once. ``calibration/progress`` is transient local and
 repeated while idle at ``progress_rate_hz``. ``clear_readings`` (std_srvs/Trigger) archives the
 dataset and starts a new one. Bad readings and bad requests are answered and logged; the node
 never dies on input. Names are relative, so namespaces and remapping apply.
@@ -45,10 +49,12 @@ import time
 import traceback
 
 from prs3_calibration.core.calibration import CalibrationError
+from prs3_calibration.core.extended_model import ExtendedParameters
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.ros.interface import (
-    CALIBRATE_SERVICE, CLEAR_READINGS_SERVICE, parameters_message, PARAMETERS_QOS,
-    PARAMETERS_TOPIC, PROGRESS_PUBLISHER_QOS, PROGRESS_TOPIC, READINGS_QOS, READINGS_TOPIC)
+    CALIBRATE_SERVICE, CLEAR_READINGS_SERVICE, extended_message, EXTENDED_PARAMETERS_QOS,
+    EXTENDED_PARAMETERS_TOPIC, parameters_message, PARAMETERS_QOS, PARAMETERS_TOPIC,
+    PROGRESS_PUBLISHER_QOS, PROGRESS_TOPIC, READINGS_QOS, READINGS_TOPIC)
 from prs3_calibration.ros.parameters import (
     accept_run_time_changes, boolean, declare_parameters, integer, names, number, numbers,
     one_of, ParameterError, ParameterSpec, text)
@@ -57,6 +63,7 @@ from prs3_calibration.service.calibrated import absolute_reference, KeptCalibrat
 from prs3_calibration.service.dataset import (
     checked_reading, DatasetError, DEFAULT_POSITION_LIMITS, ReadingDataset)
 from prs3_calibration.service.ingest import IngestQueue
+from prs3_calibration.service.model_choice import MODEL_CHOICES, request_model, solve_model
 from prs3_calibration.service.paths import config_file
 from prs3_calibration.service.request import (
     exclusion_hint, request_settings, select_readings, unproducible_numbers)
@@ -64,6 +71,7 @@ from prs3_calibration.service.sequence import SequenceTracker
 from prs3_calibration.service.solve import (
     checked_fixed, DEFAULT_MAX_ITERATIONS, solve, solve_settings, write_calibrated_yaml)
 from prs3_calibration_msgs.msg import CalibrationProgress, SingularReading
+from prs3_calibration_msgs.msg import ExtendedParameters as ExtendedParametersMsg
 from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg
 from prs3_calibration_msgs.srv import Calibrate, Verify
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -73,7 +81,7 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 #: Accepted values of the `model` parameter.
-MODEL_NAMES = ('12', 'extended', 'auto')
+MODEL_NAMES = MODEL_CHOICES
 RUNNING_REFUSAL = ('a calibration is running: parameter change refused; set it again when the '
                    'calibration has finished (watch calibration/progress)')
 NAN = float('nan')
@@ -220,6 +228,8 @@ class CalibratorNode(Node):
             CalibrationProgress, PROGRESS_TOPIC, PROGRESS_PUBLISHER_QOS)
         self._parameters_pub = self.create_publisher(
             KinematicParametersMsg, PARAMETERS_TOPIC, PARAMETERS_QOS)
+        self._extended_pub = self.create_publisher(
+            ExtendedParametersMsg, EXTENDED_PARAMETERS_TOPIC, EXTENDED_PARAMETERS_QOS)
         self._readings_sub = self.create_subscription(
             SingularReading, READINGS_TOPIC, self._on_reading, READINGS_QOS,
             callback_group=collect_group)
@@ -242,7 +252,7 @@ class CalibratorNode(Node):
 
     @property
     def current(self):
-        """Return the kept parameters (KinematicParameters), the start of the next fit."""
+        """Return the kept parameters (either model), the start of the next fit."""
         return self.kept.parameters
 
     def _initial_calibration(self):
@@ -507,15 +517,23 @@ class CalibratorNode(Node):
         """Fill `response`: the new result's figures on success, else the kept result's."""
         response.success = success
         response.message = message
-        if success:
-            response.parameters = parameters_message(result.parameters)
-            response.std_dev = parameters_message(result.std_dev)
-            figures = result
+        figures = result if success else self.kept
+        parameters = figures.parameters
+        if isinstance(parameters, ExtendedParameters):
+            # The 12-parameter fields: the nearest 12-parameter robot, with no std behind it.
+            response.parameters = parameters_message(parameters.approximate_12())
+            response.std_dev = parameters_message([NAN] * 12)
+            response.extended_parameters = extended_message(parameters)
+            response.extended_std_dev = extended_message(figures.std_dev)
         else:
-            kept = self.kept
-            response.parameters = parameters_message(kept.parameters)
-            response.std_dev = parameters_message(kept.std_dev)
-            figures = kept
+            response.parameters = parameters_message(parameters)
+            response.std_dev = parameters_message(figures.std_dev)
+            response.extended_parameters = extended_message([NAN] * 36)
+            response.extended_std_dev = extended_message([NAN] * 36)
+        response.model = parameters.model.name
+        response.adequate = bool(figures.adequate)
+        response.chi2_per_dof = (float(figures.chi2_per_dof) if figures.adequate is not None
+                                 else NAN)
         response.rms_residual = float(figures.rms_residual)
         response.condition_number = float(figures.condition_number)
         response.iterations = int(figures.iterations)
@@ -541,6 +559,7 @@ class CalibratorNode(Node):
                                         request.reference_file, request.references)
             stored = self.ingest.readings()
             readings, numbers = select_readings(stored, request.exclude_readings)
+            model = request_model(request.model, self.model)
         except ValueError as error:
             return self._fail(response, str(error))
         self._running_readings = len(readings)
@@ -553,18 +572,20 @@ class CalibratorNode(Node):
         self.get_logger().info(f'calibrating {len(readings)} readings from '
                                f'{self.kept.source}'
                                + (f' ({left_out} left out by request)' if left_out else '')
-                               + f'; {settings.describe()}')
+                               + f'; model {model}; {settings.describe()}')
         self.publish_progress(CalibrationProgress.RUNNING, readings=len(readings),
                               message=f'calibrating from {self.kept.source}')
         try:
-            result = solve(readings, self.current, settings, progress=self._on_iteration)
+            result, choice = solve_model(solve, readings, self.current, settings, model,
+                                         progress=self._on_iteration)
         except CalibrationError as error:
             bad = unproducible_numbers(self.current, readings, numbers)
             return self._fail(response, name_readings(str(error), numbers)
                               + (f'; {exclusion_hint(bad)}' if bad else ''))
         except _Cancelled:
             return self._fail(response, 'cancelled: the node is shutting down')
-        details = '; '.join([name_readings(result.message, numbers)] + result.warnings)
+        details = '; '.join([name_readings(result.message, numbers)] + result.warnings
+                            + ([choice] if choice else []))
         if not result.success:
             return self._fail(response, details, result)
         if self.output_file:
@@ -578,8 +599,12 @@ class CalibratorNode(Node):
             result, f'the calibration of {self.output_file}' if self.output_file
             else 'the previous calibration')
         self.calibrations += 1
-        self._parameters_pub.publish(parameters_message(result.parameters))
-        message = (f'calibrated from {result.readings_used} readings in {result.iterations} '
+        if isinstance(result.parameters, ExtendedParameters):
+            self._extended_pub.publish(extended_message(result.parameters))
+        else:
+            self._parameters_pub.publish(parameters_message(result.parameters))
+        message = (f'calibrated the {result.parameters.model.name} model from '
+                   f'{result.readings_used} readings in {result.iterations} '
                    f'iterations: RMS residual {result.rms_residual * 1e6:.4g} um, condition '
                    f'number {result.condition_number:.4g}, absolute reference: '
                    f'{result.reference}; {details}'

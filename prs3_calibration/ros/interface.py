@@ -25,11 +25,15 @@ import json
 import math
 
 from builtin_interfaces.msg import Time
+import numpy as np
+from prs3_calibration.core.extended_model import BRANCH_FIELDS, ExtendedParameters
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.service.wiring import (  # noqa: F401 (re-exported: the ROS edge)
     CALIBRATE_SERVICE, CLEAR_READINGS_SERVICE, DEFAULT_JOINT_NAMES, EVENTS_TOPIC,
-    JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PROGRESS_TOPIC, READINGS_TOPIC, RUN_PLAN_SERVICE)
+    EXTENDED_PARAMETERS_TOPIC, JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PROGRESS_TOPIC,
+    READINGS_TOPIC, RUN_PLAN_SERVICE)
 from prs3_calibration_msgs.msg import CalibrationProgress
+from prs3_calibration_msgs.msg import ExtendedParameters as ExtendedParametersMsg
 from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
@@ -53,6 +57,8 @@ EVENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 #: calibration/parameters: late subscribers get the last published set.
 PARAMETERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: calibration/extended_parameters: as calibration/parameters, for extended-model results.
+EXTENDED_PARAMETERS_QOS = PARAMETERS_QOS
 #: calibration/progress: one message per LM iteration, none lost by a slow reader.
 PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 #: The calibrator publishes its progress latched: a late subscriber (``ros2 topic echo --once``)
@@ -79,6 +85,26 @@ def parameters_message(params):
 def parameters_vector(msg):
     """Return the 12-vector (model order, SI units) of a KinematicParameters message."""
     return [msg.alpha, msg.beta, msg.r_p, *msg.l, *msg.gamma, *msg.d0]
+
+
+def extended_message(params):
+    """Return an ExtendedParameters message for a 36-vector or core ExtendedParameters."""
+    v = params.as_vector() if isinstance(params, ExtendedParameters) else params
+    rows = [[float(x) for x in row] for row in np.asarray(v, dtype=float).reshape(3, -1)]
+    fields, start = {}, 0
+    for name, size in BRANCH_FIELDS:
+        fields[name] = [x for row in rows for x in row[start:start + size]]
+        start += size
+    return ExtendedParametersMsg(**fields)
+
+
+def extended_vector(msg):
+    """Return the 36-vector (EXTENDED_PARAMETER_NAMES order, SI) of an ExtendedParameters."""
+    vector = []
+    for i in range(3):
+        for name, size in BRANCH_FIELDS:
+            vector += list(getattr(msg, name)[i * size:(i + 1) * size])
+    return vector
 
 
 def stamp_message(origin_sec, seconds):

@@ -30,7 +30,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.extended_model import load_parameters
+from prs3_calibration.service.solve import std_dev_vector
 import yaml
 
 NAN = float('nan')
@@ -73,12 +74,13 @@ class KeptCalibration:
     """
     Parameters in use with the figures of the fit that produced them (SI units).
 
-    `std_dev` a 12-vector (PARAMETER_NAMES order, rad / m), `rms_residual` (m) and
-    `condition_number`, all NaN when no fit stands behind the parameters; `source` says where
-    they come from, for messages.
+    `parameters` of either model; `std_dev` its vector (the model's name order, rad / m),
+    `rms_residual` (m) and `condition_number`, all NaN when no fit stands behind the
+    parameters; `source` says where they come from, for messages; `adequate` and
+    `chi2_per_dof` the fit's adequacy verdict (None / NaN when unknown).
     """
 
-    parameters: KinematicParameters
+    parameters: object
     std_dev: np.ndarray
     rms_residual: float
     condition_number: float
@@ -87,11 +89,14 @@ class KeptCalibration:
     reference: str
     source: str
     calibrated: bool
+    adequate: bool = None
+    chi2_per_dof: float = NAN
 
     @classmethod
     def nominal(cls, parameters, source):
         """Return the kept state of uncalibrated `parameters` read from `source`."""
-        return cls(parameters, np.full(12, NAN), NAN, NAN, 0, 0, 'none', str(source), False)
+        return cls(parameters, np.full(parameters.model.size, NAN), NAN, NAN, 0, 0, 'none',
+                   str(source), False)
 
     @classmethod
     def from_result(cls, result, source):
@@ -99,7 +104,7 @@ class KeptCalibration:
         return cls(result.parameters, np.asarray(result.std_dev, dtype=float),
                    float(result.rms_residual), float(result.condition_number),
                    int(result.iterations), int(result.readings_used), result.reference,
-                   str(source), True)
+                   str(source), True, result.adequate, float(result.chi2_per_dof))
 
     def describe(self):
         """Return what the kept figures are, for a failure message."""
@@ -112,11 +117,6 @@ class KeptCalibration:
                 f'{self.condition_number:.4g}); the figures returned are theirs')
 
 
-def _layout_vector(layout):
-    return [layout['alpha'], layout['beta'], layout['r_p'], *layout['l'], *layout['gamma'],
-            *layout['d0']]
-
-
 def resume_from(path):
     """
     Return the KeptCalibration recorded in calibrated YAML `path`, or raise ValueError.
@@ -126,14 +126,14 @@ def resume_from(path):
     or suspicious result is never a start.
     """
     path = Path(path)
-    parameters = KinematicParameters.from_yaml(path)   # ValueError naming the file
+    parameters = load_parameters(path)   # either model; ValueError naming the file
     try:
         data = yaml.safe_load(path.read_text())
         block = data['calibration']
         success = block.get('success')
         rms = float(block['rms_residual'])
         condition = float(block['condition_number'])
-        std_dev = np.array(_layout_vector(data['std_dev']), dtype=float)
+        std_dev = std_dev_vector(data['std_dev'])
         iterations, used = int(block['iterations']), int(block['readings_used'])
     except (OSError, yaml.YAMLError, TypeError, KeyError, ValueError, AttributeError) as error:
         raise ValueError(f'{path}: no complete calibration record (keys calibration and '
@@ -141,8 +141,10 @@ def resume_from(path):
     if success is not True:
         raise ValueError(f'{path}: records no successful calibration (calibration.success is '
                          f'{success!r})')
-    if not (math.isfinite(rms) and std_dev.shape == (12,) and np.all(np.isfinite(std_dev))):
+    if not (math.isfinite(rms) and std_dev.shape == (parameters.model.size,)
+            and np.all(np.isfinite(std_dev))):
         raise ValueError(f'{path}: its RMS residual or std_dev is not finite')
     return KeptCalibration(parameters, std_dev, rms, condition, iterations, used,
                            str(block.get('reference') or 'none'),
-                           f'the calibration of {path}', True)
+                           f'the calibration of {path}', True, block.get('adequate'),
+                           float(block.get('chi2_per_dof', NAN)))

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from prs3_calibration.core.calibration import calibrate, DEFAULT_HEIGHT_PRIOR_STD
 from prs3_calibration.core.calibration import load_references
+from prs3_calibration.core.extended_model import BRANCH_FIELDS, ExtendedParameters
 from prs3_calibration.core.model import parameter_index, PARAMETER_NAMES
 
 #: LM iterations (Jacobian evaluations) allowed per calibration.
@@ -137,9 +138,11 @@ def solve_settings(fixed=(), reference_file=None, noise_std=None,
                          max_iterations, height_prior_std)
 
 
-def solve(readings, initial, settings, progress=None):
+def solve(readings, initial, settings, progress=None, model='12'):
     """
-    Calibrate `readings` from `initial` (KinematicParameters) with `settings`.
+    Calibrate `readings` from `initial` (parameters of either model) with `settings`.
+
+    `model` '12' or 'extended' is the model fitted (see core.calibration.calibrate).
 
     Return the :class:`prs3_calibration.core.calibration.CalibrationResult`; raise
     CalibrationError when the inputs cannot be calibrated. `progress(iteration, cost, rms)`
@@ -148,7 +151,7 @@ def solve(readings, initial, settings, progress=None):
     return calibrate(readings, initial, fixed=settings.fixed, priors=settings.priors,
                      references=settings.references, noise_std=settings.noise_std,
                      progress=progress, max_iterations=settings.max_iterations,
-                     height_prior_std=settings.height_prior_std)
+                     height_prior_std=settings.height_prior_std, model=model)
 
 
 def parameter_layout(vector):
@@ -156,6 +159,32 @@ def parameter_layout(vector):
     v = [float(x) for x in np.asarray(vector, dtype=float)]
     return {'alpha': v[0], 'beta': v[1], 'r_p': v[2], 'l': v[3:6], 'gamma': v[6:9],
             'd0': v[9:12]}
+
+
+def std_dev_layout(parameters, std_dev):
+    """Return `std_dev` in the YAML layout of `parameters`' model (rad, m)."""
+    if not isinstance(parameters, ExtendedParameters):
+        return parameter_layout(std_dev)
+    rows = np.asarray(std_dev, dtype=float).reshape(3, -1)
+    branches = []
+    for row in rows:
+        branch, start = {}, 0
+        for name, size in BRANCH_FIELDS:
+            values = [float(x) for x in row[start:start + size]]
+            branch[name] = values if size == 3 else values[0]
+            start += size
+        branches.append(branch)
+    return {'model': 'extended', 'branches': branches}
+
+
+def std_dev_vector(layout):
+    """Return the std-dev vector (12 or 36, the model's name order) of a YAML layout."""
+    if isinstance(layout, dict) and layout.get('model') == 'extended':
+        return np.array([value for branch in layout['branches'] for name, size in BRANCH_FIELDS
+                         for value in (branch[name] if size == 3 else [branch[name]])],
+                        dtype=float)
+    return np.array([layout['alpha'], layout['beta'], layout['r_p'], *layout['l'],
+                     *layout['gamma'], *layout['d0']], dtype=float)
 
 
 def result_metadata(result, settings, dataset=None, initial_source=None, date=None):
@@ -177,6 +206,7 @@ def result_metadata(result, settings, dataset=None, initial_source=None, date=No
                      for index, residual in result.excluded],
         'chi2_per_dof': float(result.chi2_per_dof),
         'adequate': result.adequate,
+        'model': result.parameters.model.name,
         'fixed': list(settings.fixed),
         'priors': {name: {'value': value, 'std': std}
                    for name, (value, std) in settings.priors.items()},
@@ -195,13 +225,13 @@ def write_calibrated_yaml(path, result, settings, dataset=None, initial_source=N
     """
     Write `result`'s parameters, std devs and metadata to `path`, atomically.
 
-    The file loads with :meth:`KinematicParameters.from_yaml`; ``std_dev`` has the same
-    layout as the parameters (0 for fixed ones), ``calibration`` the figures of the fit.
+    The file loads with :func:`prs3_calibration.core.extended_model.load_parameters` (either
+    model); ``std_dev`` has the same layout as the parameters (0 for fixed ones), ``calibration`` the figures of the fit.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     extra = {
-        'std_dev': parameter_layout(result.std_dev),
+        'std_dev': std_dev_layout(result.parameters, result.std_dev),
         'calibration': result_metadata(result, settings, dataset, initial_source, date),
         'description': (f'Calibrated by prs3_calibration from {result.readings_used} singular '
                         f'readings (absolute reference: {result.reference}).'),
