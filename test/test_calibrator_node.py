@@ -326,13 +326,19 @@ def test_the_request_names_the_model_and_auto_returns_the_simplest_adequate(
     assert spin_until(ros_node, lambda: published, TIMEOUT_SEC)
     assert np.array_equal(extended_vector(published[0]), fitted)
 
-    # The node's model parameter answers an empty request; a restart resumes the extended file.
+    # A restart resumes the extended file; an empty request fits the node's model parameter
+    # (default '12'), which cannot fit this robot: it fails, and the extended result is kept.
     os.kill(node.process.pid, signal.SIGKILL)
     node.process.wait(TIMEOUT_SEC)
-    node.parameters['model'] = '12'
+    node.progress.clear()
     node.start()
+    # Its first progress reports (repeated while idle) say the new process is up and serving.
+    assert node.wait_for_readings(len(readings), STARTUP_TIMEOUT_SEC)
     assert f'resuming from {node.output}' in node.process.output()
     response = node.calibrate()
-    assert response.success, response.message
-    assert response.model == '12' and response.adequate is False
-    assert np.all(np.isnan(extended_vector(response.extended_parameters)))
+    assert not response.success
+    assert 'the model does not fit the readings' in response.message
+    assert "try the extended model (model='extended')" in response.message
+    assert response.model == 'extended' and response.adequate
+    assert np.array_equal(extended_vector(response.extended_parameters), fitted)
+    assert np.array_equal(load_parameters(node.output).as_vector(), fitted)
