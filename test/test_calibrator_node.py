@@ -21,6 +21,7 @@ losing nothing, a concurrent request refused at once, and a result identical to 
 ``prs3-calib solve`` of the saved dataset.
 """
 
+import math
 import os
 import signal
 
@@ -174,6 +175,9 @@ def test_calibrator_collects_refuses_bad_input_and_calibrates(ros_processes, ros
     assert result.success, result.message
     assert result.readings_used == len(readings)
     assert 'absolute reference: prior' in result.message and result.absolute_reference == 'prior'
+    assert result.model == '12' and result.adequate and math.isfinite(result.chi2_per_dof)
+    from prs3_calibration.ros.interface import extended_vector
+    assert np.all(np.isnan(extended_vector(result.extended_parameters)))
 
     # Published (transient local: a late subscriber gets it), written, and equal to the answer.
     published = []
@@ -276,8 +280,6 @@ def test_bad_parameters_stop_the_node_at_start_with_a_message(ros_processes, tmp
 
 def test_the_request_names_the_model_and_auto_returns_the_simplest_adequate(
         ros_processes, ros_node, messages, tmp_path):
-    import math
-
     from prs3_calibration.core.extended_model import ExtendedParameters, load_parameters
     from prs3_calibration.core.plan import Plan
     from prs3_calibration.core.singularity import full_readings, solve_folds

@@ -32,10 +32,11 @@ iteration; on success it publishes ``calibration/parameters`` (a 12-parameter re
 ``model``, or the node's ``model`` parameter when empty; ``auto`` fits the extended model only
 when the 12-parameter one is inadequate and the readings identify it
 (:mod:`prs3_calibration.service.model_choice`); on failure it keeps the previous result and
-answers with its figures. A request while one runs is refused at once. ``calibration/progress`` is transient local and
-repeated while idle at ``progress_rate_hz``. ``clear_readings`` (std_srvs/Trigger) archives the
-dataset and starts a new one. Bad readings and bad requests are answered and logged; the node
-never dies on input. Names are relative, so namespaces and remapping apply.
+answers with its figures. A request while one runs is refused at once.
+``calibration/progress`` is transient local and repeated while idle at ``progress_rate_hz``.
+``clear_readings`` (std_srvs/Trigger) archives the dataset and starts a new one. Bad readings
+and bad requests are answered and logged; the node never dies on input. Names are relative,
+so namespaces and remapping apply.
 """
 
 from collections import Counter

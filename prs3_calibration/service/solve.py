@@ -226,7 +226,8 @@ def write_calibrated_yaml(path, result, settings, dataset=None, initial_source=N
     Write `result`'s parameters, std devs and metadata to `path`, atomically.
 
     The file loads with :func:`prs3_calibration.core.extended_model.load_parameters` (either
-    model); ``std_dev`` has the same layout as the parameters (0 for fixed ones), ``calibration`` the figures of the fit.
+    model); ``std_dev`` has the same layout as the parameters (0 for fixed ones),
+    ``calibration`` the figures of the fit.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
