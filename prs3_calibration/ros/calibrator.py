@@ -604,9 +604,8 @@ class CalibratorNode(Node):
             self._extended_pub.publish(extended_message(result.parameters))
         else:
             self._parameters_pub.publish(parameters_message(result.parameters))
-        message = (f'calibrated the {result.parameters.model.name} model from '
-                   f'{result.readings_used} readings in {result.iterations} '
-                   f'iterations: RMS residual {result.rms_residual * 1e6:.4g} um, condition '
+        message = (f'calibrated from {result.readings_used} readings in {result.iterations} '
+                   f'iterations (model {result.parameters.model.name}): RMS residual {result.rms_residual * 1e6:.4g} um, condition '
                    f'number {result.condition_number:.4g}, absolute reference: '
                    f'{result.reference}; {details}'
                    + (f'; wrote {self.output_file}' if self.output_file else ''))
