@@ -21,6 +21,7 @@ losing nothing, a concurrent request refused at once, and a result identical to 
 ``prs3-calib solve`` of the saved dataset.
 """
 
+import math
 import os
 import signal
 
@@ -174,6 +175,9 @@ def test_calibrator_collects_refuses_bad_input_and_calibrates(ros_processes, ros
     assert result.success, result.message
     assert result.readings_used == len(readings)
     assert 'absolute reference: prior' in result.message and result.absolute_reference == 'prior'
+    assert result.model == '12' and result.adequate and math.isfinite(result.chi2_per_dof)
+    from prs3_calibration.ros.interface import extended_vector
+    assert np.all(np.isnan(extended_vector(result.extended_parameters)))
 
     # Published (transient local: a late subscriber gets it), written, and equal to the answer.
     published = []
@@ -292,3 +296,71 @@ def test_without_a_reference_the_common_height_stays_at_the_initial_value(
     truth = true_robot()
     common_error = abs(np.mean(vector(result.parameters)[9:]) - np.mean(truth.d0))
     assert common_error <= abs(np.mean(nominal.d0) - np.mean(truth.d0)) + 1e-12
+
+
+def test_the_request_names_the_model_and_auto_returns_the_simplest_adequate(
+        ros_processes, ros_node, messages, tmp_path):
+    from prs3_calibration.core.extended_model import ExtendedParameters, load_parameters
+    from prs3_calibration.core.plan import Plan
+    from prs3_calibration.core.singularity import full_readings, solve_folds
+    from prs3_calibration.ros.interface import extended_vector
+    from prs3_calibration.service.dataset import checked_reading
+    from prs3_calibration.simulation.as_built import as_built
+    from synthetic_readings import true_robot
+
+    msg, _, _ = messages
+    levels = np.linspace(0.235, 0.295, 4)
+    pairs = np.array([(a, b) for a in levels for b in levels])
+    plan = Plan(np.repeat(np.arange(3), len(pairs)), np.tile(pairs, (3, 1)))
+    robot = as_built(true_robot(), np.random.default_rng(12), 3e-4, math.radians(0.2))
+    folds = solve_folds(robot, plan.released, plan.q_locked)
+    exact = full_readings(plan.released, plan.q_locked, folds.q_star)
+    readings = [checked_reading(int(j), q, (1000, 1000 * n), 1e-8, 25)
+                for n, (j, q) in enumerate(zip(plan.released, exact))]
+    # Exact readings with a declared 0.1 um precision: the 12-parameter fit of this robot as
+    # built leaves micrometre residuals (inadequate), the extended one fits.
+    node = Calibrator(ros_processes, ros_node, messages, tmp_path, noise_std=1e-7,
+                      min_readings=12).start()
+    node.publish(readings)
+    assert node.wait_for_readings(len(readings))
+
+    response = node.calibrate(model='36')
+    assert not response.success
+    assert "request model: unknown model '36'; accepted:" in response.message
+    assert "'12', 'extended', 'auto'" in response.message
+    assert not node.output.exists() and response.model == '12'
+
+    response = node.calibrate(model='auto')
+    assert response.success, response.message
+    assert response.model == 'extended' and response.adequate
+    assert 'auto: chose the extended model' in response.message
+    assert math.isfinite(response.chi2_per_dof)
+    fitted = np.array(extended_vector(response.extended_parameters))
+    assert np.all(np.isfinite(fitted))
+    assert np.all(np.isfinite(extended_vector(response.extended_std_dev)))
+    assert np.all(np.isnan(vector(response.std_dev)))
+    saved = load_parameters(node.output)
+    assert isinstance(saved, ExtendedParameters)
+    assert np.array_equal(saved.as_vector(), fitted)
+    published = []
+    ros_node.create_subscription(msg.ExtendedParameters, 'calibration/extended_parameters',
+                                 published.append, _transient_local())
+    assert spin_until(ros_node, lambda: published, TIMEOUT_SEC)
+    assert np.array_equal(extended_vector(published[0]), fitted)
+
+    # A restart resumes the extended file; an empty request fits the node's model parameter
+    # (default '12'), which cannot fit this robot: it fails, and the extended result is kept.
+    os.kill(node.process.pid, signal.SIGKILL)
+    node.process.wait(TIMEOUT_SEC)
+    node.progress.clear()
+    node.start()
+    # Its first progress reports (repeated while idle) say the new process is up and serving.
+    assert node.wait_for_readings(len(readings), STARTUP_TIMEOUT_SEC)
+    assert f'resuming from {node.output}' in node.process.output()
+    response = node.calibrate()
+    assert not response.success
+    assert 'the model does not fit the readings' in response.message
+    assert "try the extended model (model='extended')" in response.message
+    assert response.model == 'extended' and response.adequate
+    assert np.array_equal(extended_vector(response.extended_parameters), fitted)
+    assert np.array_equal(load_parameters(node.output).as_vector(), fitted)
