@@ -605,7 +605,8 @@ class CalibratorNode(Node):
         else:
             self._parameters_pub.publish(parameters_message(result.parameters))
         message = (f'calibrated from {result.readings_used} readings in {result.iterations} '
-                   f'iterations (model {result.parameters.model.name}): RMS residual {result.rms_residual * 1e6:.4g} um, condition '
+                   f'iterations (model {result.parameters.model.name}): RMS residual '
+                   f'{result.rms_residual * 1e6:.4g} um, condition '
                    f'number {result.condition_number:.4g}, absolute reference: '
                    f'{result.reference}; {details}'
                    + (f'; wrote {self.output_file}' if self.output_file else ''))
