@@ -123,5 +123,5 @@ def test_every_node_of_the_wiring_starts_and_stops_the_same_way(ros_processes, t
         # SIGTERM: the same clean stop for all three (exit 0, shutdown completed, no traceback).
         assert ros_processes.stop(process) == 0, process.output()
         assert 'Traceback' not in process.output()
-    assert 'readings stored: 0' in started['calibrator'].output()
+    assert 'readings received: 0, stored: 0' in started['calibrator'].output()
     assert 'joint_states messages received:' in started['detector'].output()
