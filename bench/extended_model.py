@@ -40,12 +40,13 @@ import statistics
 import time
 
 import numpy as np
-from prs3_calibration.core.calibration import calibrate, Reading
+from prs3_calibration.core.calibration import calibrate
 from prs3_calibration.core.extended_model import ExtendedParameters
 from prs3_calibration.core.kinematics import assemble, forward_kinematics
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.planning import predict_accuracy
+from prs3_calibration.core.readings import Reading
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.simulation.as_built import as_built
 

@@ -34,10 +34,11 @@ import argparse
 import time
 
 import numpy as np
-from prs3_calibration.core.calibration import calibrate, Reading
+from prs3_calibration.core.calibration import calibrate
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.planning import workspace
+from prs3_calibration.core.readings import Reading
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.core.verification import (
     DEFAULT_FALSE_ALARM_RATE, reference_changes, verification_plan, verify)

@@ -24,12 +24,13 @@ rclpy.
 _EXPORTS = {
     'prs3_calibration.core.calibration': (
         'calibrate', 'CalibrationError', 'CalibrationResult', 'HeightReference',
-        'load_references', 'Reading'),
+        'load_references'),
     'prs3_calibration.core.kinematics': (
         'Assembly', 'forward_kinematics', 'inverse_kinematics', 'KinematicsError',
         'NoAssemblyError', 'UnreachablePoseError'),
     'prs3_calibration.core.model': ('KinematicParameters', 'PARAMETER_NAMES'),
     'prs3_calibration.core.plan': ('Plan',),
+    'prs3_calibration.core.readings': ('Reading',),
     'prs3_calibration.core.planning': (
         'AccuracyPrediction', 'candidate_configurations', 'grid_plan', 'optimal_plan',
         'paper_plan', 'PoseError', 'predict_accuracy', 'validate'),

@@ -21,7 +21,7 @@ from prs3_calibration import KinematicParameters, Reading, solve_folds
 
 DEG = math.pi / 180.0
 
-#: A deliberately asymmetric base robot (different azimuths, legs and rails per leg).
+#: A deliberately asymmetric base robot (different azimuths, legs and rails per branch).
 ASYMMETRIC = KinematicParameters(118 * DEG, 241 * DEG, 0.101, (0.298, 0.302, 0.300),
                                  (29.5 * DEG, 30.5 * DEG, 30.2 * DEG), (0.099, 0.101, 0.1))
 

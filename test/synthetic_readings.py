@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
-from prs3_calibration.core.singularity import full_readings, solve_folds
+from prs3_calibration.core.readings import full_readings
+from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.service.dataset import checked_reading
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

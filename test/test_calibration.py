@@ -212,27 +212,6 @@ def test_bad_arguments_name_the_problem():
         calibrate(readings[:2] + [(0, [0.1, 0.2])] + readings[3:], NOMINAL)
 
 
-@pytest.mark.parametrize('released, q, message', [
-    (3, [0.2, 0.2, 0.2], 'must be 0, 1 or 2'),
-    (True, [0.2, 0.2, 0.2], 'must be an integer'),
-    (1.0, [0.2, 0.2, 0.2], 'must be an integer'),
-    (0, [0.2, np.nan, 0.2], 'must be finite'),
-    (0, [0.2, 0.2], 'must have 3 entries'),
-    (0, 'abc', 'must be 3 numbers'),
-])
-def test_reading_validation(released, q, message):
-    with pytest.raises(ValueError, match=message):
-        Reading(released, q)
-
-
-def test_reading_round_trip_and_views():
-    reading = Reading(1, [0.25, 0.31, 0.27])
-    assert reading.value == 0.31
-    assert reading.q_locked.tolist() == [0.25, 0.27]
-    assert Reading.from_dict(reading.to_dict()) == reading
-    assert Reading(1, [0.25, 0.31, 0.2700001]) != reading
-
-
 def test_load_references(tmp_path):
     good = tmp_path / 'refs.yaml'
     good.write_text('priors:\n  d01: {value: 0.102, std: 1.0e-6}\n'
@@ -250,18 +229,3 @@ def test_load_references(tmp_path):
             load_references(bad)
     with pytest.raises(ValueError, match='cannot read reference file'):
         load_references(tmp_path / 'missing.yaml')
-
-
-def test_plan_yaml_round_trip_and_errors(tmp_path):
-    plan = Plan(np.array([0, 2]), np.array([[0.25, 0.27], [0.23, 0.3]]))
-    path = tmp_path / 'plan.yaml'
-    plan.to_yaml(path)
-    again = Plan.from_yaml(path)
-    assert again.released.tolist() == [0, 2]
-    assert np.array_equal(again.q_locked, plan.q_locked)
-    for text, message in [('releases:\n  - {released: 3, locked: [0.2, 0.2]}\n', 'released'),
-                          ('releases:\n  - {released: 0, locked: [0.2]}\n', 'locked'),
-                          ('releases: 5\n', 'list under "releases"')]:
-        path.write_text(text)
-        with pytest.raises(ValueError, match=message):
-            Plan.from_yaml(path)

@@ -302,7 +302,8 @@ def test_the_request_names_the_model_and_auto_returns_the_simplest_adequate(
         ros_processes, ros_node, messages, tmp_path):
     from prs3_calibration.core.extended_model import ExtendedParameters, load_parameters
     from prs3_calibration.core.plan import Plan
-    from prs3_calibration.core.singularity import full_readings, solve_folds
+    from prs3_calibration.core.readings import full_readings
+    from prs3_calibration.core.singularity import solve_folds
     from prs3_calibration.ros.interface import extended_vector
     from prs3_calibration.service.dataset import checked_reading
     from prs3_calibration.simulation.as_built import as_built

@@ -193,10 +193,10 @@ def test_an_unwritable_out_fails_before_the_work(tmp_path, dataset, capsys, comm
 
 
 def test_a_writable_out_is_only_probed_before_the_work(tmp_path):
-    from prs3_calibration.apps.cli import _check_writable
+    from prs3_calibration.apps.cli import _checked_out
 
     target = tmp_path / 'later.yaml'
-    _check_writable(str(target), 'plan file')
+    _checked_out(str(target), 'plan file')
     assert not target.exists()
 
 

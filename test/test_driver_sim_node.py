@@ -29,7 +29,8 @@ import time
 import numpy as np
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
-from prs3_calibration.core.singularity import LOCKED_JOINTS, singular_reading
+from prs3_calibration.core.readings import LOCKED_JOINTS
+from prs3_calibration.core.singularity import singular_reading
 from ros_harness import call_service, spin_until, STARTUP_TIMEOUT_SEC, wait_for_service
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -25,7 +25,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-from prs3_calibration.core.calibration import calibrate, CalibrationError, Reading
+from prs3_calibration.core.calibration import calibrate, CalibrationError
 from prs3_calibration.core.extended_model import EXTENDED_MODEL, ExtendedParameters
 from prs3_calibration.core.gauge import GAUGE_HELD, gauge_representative
 from prs3_calibration.core.identifiability import identifiability
@@ -33,6 +33,7 @@ from prs3_calibration.core.kinematics import forward_kinematics
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.planning import optimal_plan, predict_accuracy, workspace
+from prs3_calibration.core.readings import Reading
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.simulation.as_built import as_built
 import pytest

@@ -27,8 +27,8 @@ from prs3_calibration.core.extended_model import EXTENDED_MODEL, ExtendedParamet
 from prs3_calibration.core.gauge import gauge_directions, GAUGE_HELD, gauge_representative
 from prs3_calibration.core.gauge import held_indices, move_base, move_platform, rotation_about
 from prs3_calibration.core.gauge import slide_rail_point
-from prs3_calibration.core.identifiability import identifiability, IdentifiabilityError
-from prs3_calibration.core.identifiability import require_identifiable
+from prs3_calibration.core.identifiability import checked_identifiable, identifiability
+from prs3_calibration.core.identifiability import IdentifiabilityError
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.singularity import solve_folds
@@ -111,7 +111,7 @@ def test_a_rich_plan_identifies_21_combinations():
     assert report.distinct_configurations == 48
     assert len(report.free) == 21 and not set(report.free) & set(GAUGE_HELD)
     assert math.isfinite(report.condition_number)
-    assert require_identifiable(report) is report
+    assert checked_identifiable(report) is report
 
 
 def test_a_plan_with_too_few_distinct_configurations_is_refused():
@@ -122,7 +122,7 @@ def test_a_plan_with_too_few_distinct_configurations_is_refused():
     assert report.releases == 48 and report.distinct_configurations == 12
     assert report.identifiable <= 12 and not report.ok
     with pytest.raises(IdentifiabilityError, match='12 of the 21|12 distinct configurations'):
-        require_identifiable(report)
+        checked_identifiable(report)
 
 
 def test_the_12_parameter_model_has_no_gauge():

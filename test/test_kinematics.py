@@ -52,7 +52,7 @@ def _angles(params):
 
 
 def reference_joints(params, lam, q):
-    """Return (b, a), each (..., 3, 3): revolute and spherical joint centres (m), rows per leg."""
+    """Return (b, a), each (..., 3, 3): revolute and spherical joint centres (m), per branch."""
     th, _, length, gamma, d0 = _angles(params)
     d = np.asarray(q, dtype=float) + d0
     lam = np.asarray(lam, dtype=float)
@@ -64,7 +64,7 @@ def reference_joints(params, lam, q):
 
 
 def reference_platform(params):
-    """Return a'_i (3, 3) (m): the spherical joints in the platform frame, rows per leg."""
+    """Return a'_i (3, 3) (m): the spherical joints in the platform frame, rows per branch."""
     th, r_p, _, _, _ = _angles(params)
     return r_p * np.stack([np.cos(th), np.sin(th), np.zeros(3)], axis=-1)
 

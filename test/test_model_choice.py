@@ -18,10 +18,10 @@ import math
 from pathlib import Path
 
 import numpy as np
-from prs3_calibration.core.calibration import Reading
 from prs3_calibration.core.extended_model import ExtendedParameters, load_parameters
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.readings import Reading
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.service.calibrated import resume_from
 from prs3_calibration.service.model_choice import request_model, solve_model, start_for

@@ -52,11 +52,11 @@ def test_singular_reading_round_trip(ros_node):
 
 
 def test_kinematic_parameters_follow_the_parameter_vector_order():
-    from prs3_calibration_msgs.msg import KinematicParameters
+    from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg
 
     # Scalars keep their name, 3-arrays expand to name1..name3: the result must be k's order.
     flattened = []
-    for field, field_type in KinematicParameters.get_fields_and_field_types().items():
+    for field, field_type in KinematicParametersMsg.get_fields_and_field_types().items():
         if field_type == 'double':
             flattened.append(field)
         else:

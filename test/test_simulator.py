@@ -28,8 +28,8 @@ from prs3_calibration.core.kinematics import (
     closure, forward_kinematics, loop_terms, NoAssemblyError)
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
-from prs3_calibration.core.singularity import (
-    LOCKED_JOINTS, NoSingularityError, singular_reading)
+from prs3_calibration.core.readings import LOCKED_JOINTS
+from prs3_calibration.core.singularity import NoSingularityError, singular_reading
 from prs3_calibration.simulation import simulator
 from prs3_calibration.simulation.plan_run import commanded_move, simulate_plan
 from prs3_calibration.simulation.simulator import (

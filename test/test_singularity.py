@@ -223,10 +223,10 @@ def test_nominal_robot_symmetries():
     """
     The nominal robot is symmetric under the mirror th -> -th and the rotation by 120 deg.
 
-    Mirror: releasing joint 0 with locks (a, b) equals locks (b, a), with legs 1 and 2 swapped
+    Mirror: releasing joint 0 with locks (a, b) equals locks (b, a), with branches 1 and 2 swapped
     and alpha, beta trading places with a sign change. Rotation: releasing joint 0 with
     (q1, q2) = (a, b) equals releasing joint 1 with (q2, q0) = (a, b) and joint 2 with
-    (q0, q1) = (a, b), legs renumbered.
+    (q0, q1) = (a, b), branches renumbered.
     """
     params = KinematicParameters.nominal()
     _, q_locked = release_configurations(12, 31)
@@ -242,10 +242,10 @@ def test_nominal_robot_symmetries():
                2: solve_folds(params, zeros + 2, q_locked)}
     for released, other in rotated.items():
         assert np.max(np.abs(first.q_star - other.q_star)) <= FOLD_ACCURACY, released
-        legs = (np.arange(3) + released) % 3     # leg m of the first is leg legs[m] here
+        branches = (np.arange(3) + released) % 3     # branch m of the first is branches[m] here
         for block in (3, 6, 9):                  # l, gamma, d0
             assert np.max(np.abs(first.dq_dk[:, block:block + 3]
-                                 - other.dq_dk[:, block + legs])) <= 1e-13
+                                 - other.dq_dk[:, block + branches])) <= 1e-13
         assert np.max(np.abs(first.dq_dk[:, 2] - other.dq_dk[:, 2])) <= 1e-13  # r_p
 
 

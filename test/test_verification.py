@@ -24,10 +24,10 @@ import math
 
 import numpy as np
 from prs3_calibration.apps.cli import main
-from prs3_calibration.core.calibration import Reading
 from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.planning import predict_accuracy, workspace
+from prs3_calibration.core.readings import Reading
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.core.verification import (
     detection_probability, false_alarm_rate_at, pose_changes, position_weights,

@@ -181,21 +181,14 @@ def _plan_count(text):
     return value
 
 
-def _check_writable(path, what):
-    """Raise CommandError now, before any work, if `path` cannot be written."""
-    from pathlib import Path
+def _checked_out(path, what):
+    """Return `path` once it can be written (its folder must exist), else raise CommandError."""
+    from prs3_calibration.service.paths import checked_writable
 
-    target = Path(path)
-    if target.is_dir():
-        raise CommandError(f'{what} {path} is a directory; give a file name')
-    existed = target.exists()
     try:
-        with open(target, 'a'):
-            pass
-    except OSError as error:
-        raise CommandError(f'cannot write {what} {path}: {error.strerror}') from None
-    if not existed:
-        target.unlink()     # only probed: the file is written when the work is done
+        return checked_writable(path, what)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
 
 
 class _Progress:
@@ -237,7 +230,7 @@ def run_solve(args):
     from prs3_calibration.service.solve import write_calibrated_yaml
 
     if args.out:
-        _check_writable(args.out, 'parameters file')
+        _checked_out(args.out, 'parameters file')
     initial = _nominal(args.nominal)
     try:
         settings = solve_settings(args.fix, args.references, args.noise,
@@ -271,7 +264,7 @@ def run_plan(args):
     noise = args.noise or None
     if noise is None:
         raise CommandError('--noise must be > 0 m to optimise a plan')
-    _check_writable(args.out, 'plan file')
+    _checked_out(args.out, 'plan file')
     print(f'choosing {args.count} releases for {params} with {", ".join(fixed)} known, '
           f'{noise:.3g} m encoder noise ...', flush=True)
     try:

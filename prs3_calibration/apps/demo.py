@@ -139,7 +139,7 @@ def _wait(session, nodes, condition, timeout_sec, what):
     deadline = time.monotonic() + timeout_sec
     while not condition():
         try:
-            nodes.check_running()
+            nodes.raise_if_exited()
         except NodeProcessError as error:
             raise DemoError(str(error)) from None
         if time.monotonic() > deadline:

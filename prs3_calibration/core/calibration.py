@@ -30,7 +30,8 @@ from prs3_calibration.core.gauge import gauge_held_names, gauge_representative
 from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
 from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
 from prs3_calibration.core.models import model_named, model_of_vector
-from prs3_calibration.core.singularity import LOCKED_JOINTS, solve_folds
+from prs3_calibration.core.readings import Reading
+from prs3_calibration.core.singularity import solve_folds
 from scipy.optimize import least_squares
 import scipy.stats
 import yaml
@@ -76,88 +77,6 @@ _D0_NAMES = ('d01', 'd02', 'd03')
 
 class CalibrationError(ValueError):
     """The calibration cannot be run on these inputs; the message says why."""
-
-
-@dataclass(frozen=True, eq=False)
-class Reading:
-    """
-    One singular reading: `released` joint (0, 1, 2) and all three encoder readings `q` (m).
-
-    `q[released]` is the singular reading; the two others are the locked readings. `std` (m,
-    finite, > 0) is the reading's standard deviation when known (e.g. from the detector's fit),
-    None when unknown; it is the same for all three encoders of the reading.
-    """
-
-    released: int
-    q: np.ndarray
-    std: float = None
-
-    def __post_init__(self):
-        released = self.released
-        if isinstance(released, (bool, np.bool_)) or not isinstance(released, (int, np.integer)):
-            raise ValueError(f'reading released joint must be an integer 0, 1 or 2, got '
-                             f'{released!r}')
-        if not 0 <= released <= 2:
-            raise ValueError(f'reading released joint must be 0, 1 or 2, got {released}')
-        try:
-            q = np.array(self.q, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f'reading q must be 3 numbers (m), got {self.q!r}') from None
-        if q.shape != (3,):
-            raise ValueError(f'reading q must have 3 entries (m), got shape {q.shape}')
-        if not np.all(np.isfinite(q)):
-            raise ValueError(f'reading q must be finite (m), got {q.tolist()}')
-        q.setflags(write=False)
-        object.__setattr__(self, 'released', int(released))
-        object.__setattr__(self, 'q', q)
-        object.__setattr__(self, 'std', _checked_std(self.std))
-
-    def __eq__(self, other):
-        if not isinstance(other, Reading):
-            return NotImplemented
-        return (self.released == other.released and bool(np.array_equal(self.q, other.q))
-                and self.std == other.std)
-
-    __hash__ = None
-
-    @property
-    def q_locked(self):
-        """Return the two locked readings (m) in increasing joint order."""
-        return self.q[list(LOCKED_JOINTS[self.released])]
-
-    @property
-    def value(self):
-        """Return the singular reading (m)."""
-        return float(self.q[self.released])
-
-    def to_dict(self):
-        """Return a JSON-ready dict {'released': int, 'q': [m, m, m], 'std': m (if known)}."""
-        data = {'released': self.released, 'q': [float(v) for v in self.q]}
-        if self.std is not None:
-            data['std'] = self.std
-        return data
-
-    @classmethod
-    def from_dict(cls, data):
-        """Build a reading from {'released', 'q'[, 'std']} (other keys are metadata)."""
-        if not isinstance(data, dict) or 'released' not in data or 'q' not in data:
-            raise ValueError('reading must be a mapping with keys "released" and "q"')
-        return cls(data['released'], data['q'], data.get('std'))
-
-
-def _checked_std(std):
-    """Return a reading std (m) as a float, or None; raise ValueError naming the range."""
-    if std is None:
-        return None
-    if isinstance(std, (bool, np.bool_)):
-        raise ValueError(f'reading std must be a number > 0 (m) or None, got {std!r}')
-    try:
-        value = float(std)
-    except (TypeError, ValueError):
-        raise ValueError(f'reading std must be a number > 0 (m) or None, got {std!r}') from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise ValueError(f'reading std must be finite and > 0 (m) or None, got {std!r}')
-    return value
 
 
 @dataclass(frozen=True)
@@ -257,7 +176,7 @@ def describe_direction(direction, names=PARAMETER_NAMES, count=4):
     return ' '.join(f'{direction[i]:+.2f} {names[i]}' for i in order)
 
 
-def _check_names(names, what, model=None):
+def _checked_names(names, what, model=None):
     names = tuple(names)
     for name in names:
         # raises naming the unknown parameter
@@ -448,10 +367,10 @@ def _reading_sigma(readings, noise_std):
     return np.full(count, UNKNOWN_NOISE_SCALE), False, 'unknown'
 
 
-def _validated_priors(priors, model=None):
+def _checked_priors(priors, model=None):
     priors = dict(priors or {})
     try:
-        _check_names(priors, 'priors', model)
+        _checked_names(priors, 'priors', model)
     except ValueError as error:
         raise CalibrationError(str(error)) from None
     for name, prior in priors.items():
@@ -503,10 +422,10 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
         initial = gauge_representative(initial, reference=initial)
     readings = _as_readings(readings)
     try:
-        fixed = _check_names(fixed, 'fixed', model)
+        fixed = _checked_names(fixed, 'fixed', model)
     except ValueError as error:
         raise CalibrationError(str(error)) from None
-    priors = _validated_priors(priors, model)
+    priors = _checked_priors(priors, model)
     if noise_std is not None and not (math.isfinite(noise_std) and noise_std > 0.0):
         raise CalibrationError(f'noise_std must be > 0 m or None, got {noise_std!r}')
     if height_prior_std is not None and not (math.isfinite(height_prior_std)

@@ -122,7 +122,7 @@ def identifiability(plan, params, model=None, noise_std=1e-6, weakest=3):
         weakest_directions=directions)
 
 
-def require_identifiable(report):
+def checked_identifiable(report):
     """Raise IdentifiabilityError unless `report` says the plan identifies its model."""
     if report.ok:
         return report

@@ -35,7 +35,7 @@ from prs3_calibration.core.models import model_named
 
 #: Leg pairs of the closure equations, in residual order.
 PAIRS = ((0, 1), (1, 2), (2, 0))
-#: PAIR_SIGNS[k, m] = +1 / -1 when leg m is the first / second leg of pair k, else 0.
+#: PAIR_SIGNS[k, m] = +1 / -1 when branch m is the first / second branch of pair k, else 0.
 PAIR_SIGNS = np.array([[1.0, -1.0, 0.0], [0.0, 1.0, -1.0], [-1.0, 0.0, 1.0]])
 #: Closure residual (m^2) below which a loop counts as closed.
 CLOSURE_TOLERANCE = 1e-13
@@ -150,7 +150,7 @@ def loop_terms(params, lam, q, geom=None):
     joints = g.origin + d[..., None] * g.rail + circle
     leg_dir = length * (cl * g.e2 - sl * g.e1)
     leg_second = -circle
-    # Pair k joins legs PAIRS[k] = (k, k + 1 mod 3): e_k = S_k - S_(k+1) (PAIR_SIGNS rows).
+    # Pair k joins branches PAIRS[k] = (k, k + 1 mod 3): e_k = S_k - S_(k+1) (PAIR_SIGNS rows).
     pair_vec = joints - joints[..., _NEXT, :]
     f = np.sum(pair_vec * pair_vec, axis=-1) - g.platform_sq
     jac_lam = 2.0 * PAIR_SIGNS * (pair_vec @ np.swapaxes(leg_dir, -1, -2))
@@ -181,8 +181,8 @@ def in_working_mode(params, lam, jac_lam):
     """
     Return a boolean mask (...,): the working mode 0 < lam_i < lam_upper_i, det > 0.
 
-    lam_upper_i is where leg i is normal to its rail (90 deg - gamma_i in the 12-parameter
-    model, see :class:`Geometry`).
+    lam_upper_i is where the leg of branch i is normal to its rail (90 deg - gamma_i in the
+    12-parameter model, see :class:`Geometry`).
     """
     lam = np.asarray(lam)
     in_box = np.all((lam > 0.0) & (lam < geometry(params).lam_upper), axis=-1)
@@ -289,7 +289,7 @@ def rotation_zyx(phi, theta, psi):
     ], axis=-2)
 
 
-def _check_readings(q):
+def _checked_readings(q):
     try:
         q = np.asarray(q, dtype=float)
     except (TypeError, ValueError):
@@ -330,7 +330,7 @@ def assemble(params, q, lam0=None, search=True):
     asymmetric robots) are searched by multi-start Newton over the box. Never raises for a loop
     that does not close: `ok` is False there.
     """
-    q = _check_readings(q)
+    q = _checked_readings(q)
     start = level_start(params, q) if lam0 is None else lam0
     lam, converged = solve_closure(params, q, start)
     ok = converged & in_working_mode(params, lam, loop_terms(params, lam, q).jac_lam)
@@ -354,7 +354,7 @@ def forward_kinematics(params, q, lam0=None):
     See :func:`assemble` for the method. Raises NoAssemblyError when the loop cannot close in
     the working mode.
     """
-    q = _check_readings(q)
+    q = _checked_readings(q)
     lam, ok = assemble(params, q, lam0)
     if not np.all(ok):
         bad = np.atleast_2d(q.reshape(-1, 3))[np.flatnonzero(~ok.reshape(-1))[0]]

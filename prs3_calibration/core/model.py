@@ -44,7 +44,7 @@ def parameter_index(name):
             f'unknown parameter {name!r}; accepted: {", ".join(PARAMETER_NAMES)}') from None
 
 
-def _finite(name, value):
+def _checked_finite(name, value):
     try:
         value = float(value)
     except (TypeError, ValueError):
@@ -54,23 +54,25 @@ def _finite(name, value):
     return value
 
 
-def _triple(name, values):
+def _checked_triple(name, values):
     try:
         items = list(values)
     except TypeError:
         raise ValueError(f'{name} must be a list of 3 numbers, got {values!r}') from None
     if len(items) != 3:
         raise ValueError(f'{name} must have exactly 3 entries, got {len(items)}')
-    return tuple(_finite(f'{name}[{i}]', v) for i, v in enumerate(items))
+    return tuple(_checked_finite(f'{name}[{i}]', v) for i, v in enumerate(items))
 
 
 class KinematicParameters:
     """
     Kinematic parameters of a 3-PRS robot (radians, metres).
 
-    alpha, beta: azimuths of legs 1 and 2 (leg 0 is at azimuth 0), 0 < alpha < beta < 2 pi.
+    alpha, beta: azimuths of branches 1 and 2 (branch 0 is at azimuth 0), 0 < alpha < beta <
+    2 pi. A branch is one P-R-S chain; its leg is the link of length l from the revolute to the
+    spherical joint.
     r_p: platform radius (> 0). l: leg lengths (> 0). gamma: rail inclinations from the
-    horizontal, 0 <= gamma < pi / 2. d0: encoder offsets, so the revolute joint of leg i sits at
+    horizontal, 0 <= gamma < pi / 2. d0: encoder offsets, so the revolute joint of branch i sits at
     distance d_i = q_i + d0_i along its rail. Instances are immutable. Equality (``==``) holds
     when every entry agrees within EQUALITY_TOLERANCE; use :meth:`isclose` to choose another.
     """
@@ -80,10 +82,11 @@ class KinematicParameters:
     __hash__ = None  # equality with a tolerance cannot be hashed consistently
 
     def __init__(self, alpha, beta, r_p, l, gamma, d0):  # noqa: E741 (the paper's symbol)
-        alpha = _finite('alpha', alpha)
-        beta = _finite('beta', beta)
-        r_p = _finite('r_p', r_p)
-        l, gamma, d0 = _triple('l', l), _triple('gamma', gamma), _triple('d0', d0)
+        alpha = _checked_finite('alpha', alpha)
+        beta = _checked_finite('beta', beta)
+        r_p = _checked_finite('r_p', r_p)
+        l, gamma = _checked_triple('l', l), _checked_triple('gamma', gamma)
+        d0 = _checked_triple('d0', d0)
         if not 0.0 < alpha < beta < 2.0 * math.pi:
             raise ValueError(
                 f'need 0 < alpha < beta < 2 pi rad, got alpha={alpha!r}, beta={beta!r}')
@@ -113,12 +116,12 @@ class KinematicParameters:
     # -- views ------------------------------------------------------------------------------
     @property
     def alpha(self):
-        """Azimuth of leg 1 (rad)."""
+        """Azimuth of branch 1 (rad)."""
         return float(self._vector[0])
 
     @property
     def beta(self):
-        """Azimuth of leg 2 (rad)."""
+        """Azimuth of branch 2 (rad)."""
         return float(self._vector[1])
 
     @property
@@ -143,7 +146,7 @@ class KinematicParameters:
 
     @property
     def azimuths(self):
-        """Return the leg azimuths [0, alpha, beta] (rad), shape (3,)."""
+        """Return the branch azimuths [0, alpha, beta] (rad), shape (3,)."""
         return np.array((0.0, self._vector[0], self._vector[1]))
 
     # -- conversions ------------------------------------------------------------------------

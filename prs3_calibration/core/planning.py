@@ -33,7 +33,8 @@ from prs3_calibration.core.kinematics import inverse_kinematics_masked
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
 from prs3_calibration.core.models import model_named
 from prs3_calibration.core.plan import Plan
-from prs3_calibration.core.singularity import full_readings, solve_folds
+from prs3_calibration.core.readings import full_readings
+from prs3_calibration.core.singularity import solve_folds
 
 #: Locked encoder levels (m) of the nominal robot's working space (docs/design.md section 6).
 LOCK_BAND = (0.22, 0.31)

@@ -29,9 +29,8 @@ import numpy as np
 from prs3_calibration.core.kinematics import (
     assemble, closure_parameter_jacobian, closure_second_terms, CLOSURE_TOLERANCE,
     forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
+from prs3_calibration.core.readings import checked_release, full_readings, LOCKED_JOINTS
 
-#: LOCKED_JOINTS[i]: the locked joints, in increasing order, when joint i is released.
-LOCKED_JOINTS = ((1, 2), (0, 2), (0, 1))
 #: Largest warm-start move of the leg angles (rad) still taken as the same fold.
 WARM_START_MAX_MOVE = 0.1
 #: Largest locked-level distance (m) over which a solved fold seeds a neighbouring release.
@@ -40,43 +39,6 @@ NEIGHBOUR_RADIUS = 0.012
 
 class NoSingularityError(KinematicsError):
     """No valid fold on the working branch for this release; the message says why."""
-
-
-def _check_release(released, q_locked):
-    """Validate a batch of releases; return (released (N,) int, q_locked (N, 2) float)."""
-    joints = np.asarray(released)
-    if joints.ndim > 1:
-        raise ValueError(f'released must be a joint index or a 1-D sequence of them, got shape '
-                         f'{joints.shape}')
-    joints = np.atleast_1d(joints)
-    if joints.dtype.kind not in 'iu':   # bool, float and str are refused alike
-        raise ValueError(f'released joint must be an integer 0, 1 or 2, got {released!r}')
-    if np.any((joints < 0) | (joints > 2)):
-        bad = joints[(joints < 0) | (joints > 2)][0]
-        raise ValueError(f'released joint must be 0, 1 or 2, got {bad}')
-    try:
-        q_locked = np.asarray(q_locked, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f'q_locked must be numbers (m), got {q_locked!r}') from None
-    q_locked = q_locked.reshape(1, -1) if q_locked.ndim == 1 else q_locked
-    if q_locked.shape != (joints.size, 2):
-        raise ValueError(f'q_locked must hold 2 locked readings (m) per release, shape '
-                         f'({joints.size}, 2), got {np.shape(q_locked)}')
-    if not np.all(np.isfinite(q_locked)):
-        raise ValueError('q_locked must be finite (m)')
-    return joints.astype(int), q_locked
-
-
-def full_readings(released, q_locked, q_released):
-    """Return encoder triples (N, 3) from released indices, locked pairs and released values."""
-    released = np.atleast_1d(released)
-    q = np.empty((released.size, 3))
-    rows = np.arange(released.size)
-    locked = np.array(LOCKED_JOINTS)[released]
-    q[rows, locked[:, 0]] = q_locked[:, 0]
-    q[rows, locked[:, 1]] = q_locked[:, 1]
-    q[rows, released] = q_released
-    return q
 
 
 def _cross(a, b):
@@ -271,7 +233,7 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
     readings). Steps are in scaled coordinates (lam in rad, q_i / mean leg length). Returns a
     :class:`Trace`; raises NoSingularityError when the branch leaves the working mode first.
     """
-    rel, locked = _check_release(released, q_locked)
+    rel, locked = checked_release(released, q_locked)
     if rel.size != 1:
         raise ValueError('trace_release takes one release; use solve_folds for batches')
     released, q_locked = int(rel[0]), locked[0]
@@ -350,7 +312,7 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
     the others seeded from the nearest solved release of the same joint in locked-level space
     (see :func:`_cold_folds`); without it every cold release is traced.
     """
-    released, q_locked = _check_release(released, q_locked)
+    released, q_locked = checked_release(released, q_locked)
     n = released.size
     starts = np.array(np.broadcast_to(np.mean(q_locked, axis=1) if start is None else start,
                                       (n,)), dtype=float)
@@ -514,7 +476,7 @@ def singular_reading_bisection(params, released, q_locked, tol=1e-13, start=None
     feasible assembly, and passes below `tol`-level residuals. Reference only: slow, and a
     later feasible region within one step of the first fold would mislead it.
     """
-    rel, locked = _check_release(released, q_locked)
+    rel, locked = checked_release(released, q_locked)
     released, q_locked = int(rel[0]), locked[0]
     lower = float(np.mean(q_locked)) if start is None else float(start)
     first = lower

@@ -44,9 +44,10 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-from prs3_calibration.core.calibration import observation_system, Reading
+from prs3_calibration.core.calibration import observation_system
 from prs3_calibration.core.model import ANGLE_PARAMETERS, PARAMETER_NAMES
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.readings import Reading
 from prs3_calibration.core.singularity import solve_folds
 from scipy.stats import chi2, ncx2
 

@@ -186,14 +186,14 @@ class PeakFit(typing.NamedTuple):
     value_std: float
 
 
-def _require_positive(name, value, unit):
+def _checked_positive(name, value, unit):
     value = float(value)
     if not (math.isfinite(value) and value > 0.0):
         raise ValueError(f'{name} must be a finite number > 0 {unit}, got {value!r}')
     return value
 
 
-def _require_int(name, value, low, high=None):
+def _checked_int(name, value, low, high=None):
     if isinstance(value, bool) or int(value) != value:
         raise ValueError(f'{name} must be an integer, got {value!r}')
     value = int(value)
@@ -331,26 +331,26 @@ class SingularityDetector:
                  fit_drop=2e-4, max_fit_drop=5e-4, fit_degree=4, min_fit_samples=9,
                  max_fit_rms=5e-6, rest_time=0.02, stall_time=0.25, max_release_time=20.0,
                  max_gap=0.05, buffer_size=2048, restart_interval=1.0):
-        self.joint_count = _require_int('joint_count', joint_count, 2)
-        self.lock_tolerance = _require_positive('lock_tolerance', lock_tolerance, 'metres')
-        self.min_rise = _require_positive('min_rise', min_rise, 'metres')
-        self.fit_window = _require_positive('fit_window', fit_window, 'seconds')
-        self.fit_drop = _require_positive('fit_drop', fit_drop, 'metres')
-        self.max_fit_drop = _require_positive('max_fit_drop', max_fit_drop, 'metres')
+        self.joint_count = _checked_int('joint_count', joint_count, 2)
+        self.lock_tolerance = _checked_positive('lock_tolerance', lock_tolerance, 'metres')
+        self.min_rise = _checked_positive('min_rise', min_rise, 'metres')
+        self.fit_window = _checked_positive('fit_window', fit_window, 'seconds')
+        self.fit_drop = _checked_positive('fit_drop', fit_drop, 'metres')
+        self.max_fit_drop = _checked_positive('max_fit_drop', max_fit_drop, 'metres')
         if self.max_fit_drop < self.fit_drop:
             raise ValueError(f'max_fit_drop ({self.max_fit_drop} m) must be >= fit_drop '
                              f'({self.fit_drop} m)')
-        self.fit_degree = _require_int('fit_degree', fit_degree, 2, 4)
-        self.min_fit_samples = _require_int('min_fit_samples', min_fit_samples,
+        self.fit_degree = _checked_int('fit_degree', fit_degree, 2, 4)
+        self.min_fit_samples = _checked_int('min_fit_samples', min_fit_samples,
                                             self.fit_degree + 2)
-        self.max_fit_rms = _require_positive('max_fit_rms', max_fit_rms, 'metres')
-        self.rest_time = _require_positive('rest_time', rest_time, 'seconds')
-        self.stall_time = _require_positive('stall_time', stall_time, 'seconds')
-        self.max_release_time = _require_positive('max_release_time', max_release_time,
+        self.max_fit_rms = _checked_positive('max_fit_rms', max_fit_rms, 'metres')
+        self.rest_time = _checked_positive('rest_time', rest_time, 'seconds')
+        self.stall_time = _checked_positive('stall_time', stall_time, 'seconds')
+        self.max_release_time = _checked_positive('max_release_time', max_release_time,
                                                   'seconds')
-        self.max_gap = _require_positive('max_gap', max_gap, 'seconds')
-        self.buffer_size = _require_int('buffer_size', buffer_size, self.min_fit_samples)
-        self.restart_interval = _require_positive('restart_interval', restart_interval,
+        self.max_gap = _checked_positive('max_gap', max_gap, 'seconds')
+        self.buffer_size = _checked_int('buffer_size', buffer_size, self.min_fit_samples)
+        self.restart_interval = _checked_positive('restart_interval', restart_interval,
                                                   'seconds')
         if self.min_rise <= self.lock_tolerance:
             raise ValueError(f'min_rise ({self.min_rise} m) must exceed lock_tolerance '

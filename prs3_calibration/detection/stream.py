@@ -56,17 +56,21 @@ def _detector_parameter_names():
 DETECTOR_SETTING_NAMES = _detector_parameter_names()
 
 
-def validated_joint_names(names):
-    """Return `names` as a tuple of three distinct non-empty strings, else raise ValueError."""
+def checked_joint_names(names, what='joint_names'):
+    """
+    Return `names` as a tuple of three distinct non-empty strings, else raise ValueError.
+
+    `what` names the setting in the message.
+    """
     try:
         names = tuple(names)
     except TypeError:
-        raise ValueError(f'joint_names must be 3 names (joints 0, 1, 2), got {names!r}') from None
+        raise ValueError(f'{what} must be 3 names (joints 0, 1, 2), got {names!r}') from None
     if len(names) != 3 or not all(isinstance(name, str) and name for name in names):
-        raise ValueError(f'joint_names must be 3 non-empty names (joints 0, 1, 2), got '
+        raise ValueError(f'{what} must be 3 non-empty names (joints 0, 1, 2), got '
                          f'{list(names)!r}')
     if len(set(names)) != 3:
-        raise ValueError(f'joint_names must be distinct, got {list(names)!r}')
+        raise ValueError(f'{what} must be distinct, got {list(names)!r}')
     return names
 
 
@@ -105,7 +109,7 @@ class JointStateStream:
     """
 
     def __init__(self, joint_names=DEFAULT_JOINT_NAMES, **settings):
-        self.joint_names = validated_joint_names(joint_names)
+        self.joint_names = checked_joint_names(joint_names)
         self.detector = SingularityDetector(joint_count=3, **settings)
         self.rejections = dict.fromkeys(MESSAGE_REJECTION_KINDS, 0)
         self.first_rejection = {}
@@ -210,7 +214,7 @@ def detector_settings_from_yaml(path):
     for name, value in parameters.items():
         if name == 'joint_names':
             try:
-                joint_names = validated_joint_names(value)
+                joint_names = checked_joint_names(value)
             except ValueError as error:
                 raise ValueError(f'{path}: {error}') from None
         elif name in NODE_ONLY_PARAMETERS:

@@ -65,7 +65,7 @@ from prs3_calibration.service.dataset import (
     checked_reading, DatasetError, DEFAULT_POSITION_LIMITS, ReadingDataset)
 from prs3_calibration.service.ingest import IngestQueue
 from prs3_calibration.service.model_choice import MODEL_CHOICES, request_model, solve_model
-from prs3_calibration.service.paths import config_file
+from prs3_calibration.service.paths import checked_writable, config_file
 from prs3_calibration.service.request import (
     exclusion_hint, request_settings, select_readings, unproducible_numbers)
 from prs3_calibration.service.sequence import SequenceTracker
@@ -292,7 +292,10 @@ class CalibratorNode(Node):
         for name, path in (('dataset_file', self.dataset_file),
                            ('output_file', self.output_file)):
             if path:
-                self._check_writable(name, Path(path))
+                try:
+                    checked_writable(path, name, create_folder=True)
+                except ValueError as error:
+                    raise ParameterError(str(error)) from None
 
     def _apply_tunable(self, values):
         """Check the run-time parameters together and make them current (or raise)."""
@@ -324,16 +327,6 @@ class CalibratorNode(Node):
                                            in changes.items())
             + f'; now {self.settings.describe()}; at least {self.min_readings} readings; '
             f'model {self.model}')
-
-    @staticmethod
-    def _check_writable(name, path):
-        folder = path.parent
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            raise ParameterError(f'{name}: cannot create folder {folder}: {error.strerror}')
-        if path.is_dir() or not os.access(folder, os.W_OK):
-            raise ParameterError(f'{name}: {path} is not a writable file path')
 
     def _load_nominal(self):
         try:

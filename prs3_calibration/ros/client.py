@@ -25,7 +25,8 @@ from prs3_calibration.ros.interface import (  # noqa: F401 (parameters_vector: f
     CALIBRATE_SERVICE, event_dict, EVENTS_QOS, EVENTS_TOPIC, FINISHED_STATES,
     PARAMETERS_QOS, PARAMETERS_TOPIC, parameters_vector, PROGRESS_QOS, PROGRESS_TOPIC,
     STATE_NAMES)
-from prs3_calibration_msgs.msg import CalibrationProgress, KinematicParameters
+from prs3_calibration_msgs.msg import CalibrationProgress
+from prs3_calibration_msgs.msg import KinematicParameters as KinematicParametersMsg
 from prs3_calibration_msgs.srv import Calibrate
 import rclpy
 from rclpy.context import Context
@@ -131,7 +132,7 @@ class RosSession:
     def subscribe_parameters(self, callback):
         """Call `callback(msg)` for published parameters (transient local: the last one too)."""
         return self.node.create_subscription(
-            KinematicParameters, PARAMETERS_TOPIC, callback, PARAMETERS_QOS)
+            KinematicParametersMsg, PARAMETERS_TOPIC, callback, PARAMETERS_QOS)
 
     def subscribe_events(self, callback, topic=EVENTS_TOPIC):
         """

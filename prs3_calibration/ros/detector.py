@@ -25,6 +25,7 @@ counted and logged once per kind; the node never dies on input.
 import sys
 
 from prs3_calibration.detection.detector import SingularityDetector
+from prs3_calibration.detection.stream import checked_joint_names
 from prs3_calibration.ros.interface import (
     DEFAULT_JOINT_NAMES, JOINT_STATES_DEPTH, joint_states_qos, JOINT_STATES_TOPIC, READINGS_QOS,
     READINGS_TOPIC, stamp_message)
@@ -91,18 +92,15 @@ SAMPLE_REJECTION_TEXT = {
 }
 
 
-def validated_joint_names(name, names):
-    """Return `names` as a list of three distinct non-empty strings, else raise."""
-    names = list(names)
-    if len(names) != 3 or not all(isinstance(n, str) and n for n in names):
-        raise ParameterError(f'{name} must be 3 non-empty names (joints 0, 1, 2), got '
-                             f'{names!r}')
-    if len(set(names)) != 3:
-        raise ParameterError(f'{name} must be distinct, got {names!r}')
-    return names
+def checked_joint_names_parameter(name, names):
+    """Return `names` as a list of three distinct non-empty strings, else raise ParameterError."""
+    try:
+        return list(checked_joint_names(names, name))
+    except ValueError as error:
+        raise ParameterError(str(error)) from None
 
 
-def validated_topic(name, value):
+def checked_topic(name, value):
     """Return `value` if it is a valid ROS topic name, else raise naming `name`."""
     if not isinstance(value, str):
         raise ParameterError(f'{name} must be a topic name (string), got {value!r}')
@@ -116,11 +114,11 @@ def validated_topic(name, value):
 NODE_PARAMETERS = (
     ParameterSpec('joint_names', list(DEFAULT_JOINT_NAMES), 'Names of joints 0, 1, 2 in '
                   'JointState messages (3 distinct names, any order in the message; other '
-                  'joints are ignored).', validated_joint_names,
+                  'joints are ignored).', checked_joint_names_parameter,
                   static_type=Parameter.Type.STRING_ARRAY),
     ParameterSpec('output_topic', READINGS_TOPIC, 'Topic for '
                   'prs3_calibration_msgs/SingularReading (relative by default).',
-                  validated_topic, static_type=Parameter.Type.STRING),
+                  checked_topic, static_type=Parameter.Type.STRING),
     ParameterSpec('executor', 'single_threaded', "Executor: 'single_threaded' (rclpy's "
                   "default) or 'events' (rclpy's experimental events executor, ~4x less CPU "
                   'per message; for streams well above 1 kHz).', one_of(*EXECUTOR_KINDS),

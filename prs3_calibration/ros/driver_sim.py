@@ -465,10 +465,10 @@ def _watch_node(node_pid):
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    def check(*_):
+    def exit_if_orphaned(*_):
         if os.getppid() != node_pid:
             os._exit(0)
-    signal.signal(signal.SIGALRM, check)
+    signal.signal(signal.SIGALRM, exit_if_orphaned)
     signal.setitimer(signal.ITIMER_REAL, WORKER_WATCH_SEC, WORKER_WATCH_SEC)
 
 

@@ -190,7 +190,7 @@ def number(minimum=None, maximum=None, above=None, unit=''):
     wanted = ' and '.join(bounds) or 'finite'
     suffix = f' {unit}' if unit else ''
 
-    def check(name, value):
+    def checked(name, value):
         if not _is_number(value) or not math.isfinite(value):
             raise ParameterError(f'{name} must be a finite number ({wanted}{suffix}), got '
                                  f'{value!r}')
@@ -198,7 +198,7 @@ def number(minimum=None, maximum=None, above=None, unit=''):
                 or (maximum is not None and value > maximum)):
             raise ParameterError(f'{name} must be {wanted}{suffix}, got {value!r}')
         return float(value)
-    return check
+    return checked
 
 
 def integer(minimum=None, maximum=None, note=''):
@@ -211,41 +211,41 @@ def integer(minimum=None, maximum=None, note=''):
         wanted = 'an integer'
     wanted += note
 
-    def check(name, value):
+    def checked(name, value):
         if (not _is_number(value) or not math.isfinite(value) or value != int(value)
                 or (minimum is not None and value < minimum)
                 or (maximum is not None and value > maximum)):
             raise ParameterError(f'{name} must be {wanted}, got {value!r}')
         return int(value)
-    return check
+    return checked
 
 
 def boolean():
     """Check true or false."""
-    def check(name, value):
+    def checked(name, value):
         if not isinstance(value, bool):
             raise ParameterError(f'{name} must be true or false, got {value!r}')
         return value
-    return check
+    return checked
 
 
 def text(nonempty=False, what='a string'):
     """Check a string (non-empty if `nonempty`); `what` names it in the message."""
-    def check(name, value):
+    def checked(name, value):
         if not isinstance(value, str) or (nonempty and not value):
             raise ParameterError(f'{name} must be {what}, got {value!r}')
         return value
-    return check
+    return checked
 
 
 def one_of(*choices):
     """Check one of the strings `choices`."""
-    def check(name, value):
+    def checked(name, value):
         if value not in choices or not isinstance(value, str):
             raise ParameterError(f'{name} must be one of {", ".join(map(repr, choices))}, got '
                                  f'{value!r}')
         return value
-    return check
+    return checked
 
 
 def names(count=None, what='names'):
@@ -256,7 +256,7 @@ def names(count=None, what='names'):
     """
     wanted = f'{count} distinct non-empty {what}' if count else f'a list of distinct {what}'
 
-    def check(name, value):
+    def checked(name, value):
         if value is None or (isinstance(value, (list, tuple)) and len(value) == 0):
             value = []   # `name: []` in a parameter file is read as not set
         if (not isinstance(value, (list, tuple)) or (count is not None and len(value) != count)
@@ -264,14 +264,14 @@ def names(count=None, what='names'):
                 or len(set(value)) != len(value)):
             raise ParameterError(f'{name} must be {wanted}, got {value!r}')
         return list(value)
-    return check
+    return checked
 
 
 def numbers(count, what='numbers'):
     """Check a list of `count` finite numbers; return them as floats."""
-    def check(name, value):
+    def checked(name, value):
         if (not isinstance(value, (list, tuple)) or len(value) != count
                 or not all(_is_number(v) and math.isfinite(v) for v in value)):
             raise ParameterError(f'{name} must be {count} finite {what}, got {value!r}')
         return [float(v) for v in value]
-    return check
+    return checked

@@ -44,7 +44,7 @@ import math
 import os
 from pathlib import Path
 
-from prs3_calibration.core.calibration import Reading
+from prs3_calibration.core.readings import Reading
 
 #: Default accepted range of every encoder reading (m): a generous sanity bound, not a limit.
 DEFAULT_POSITION_LIMITS = (-1.0, 1.0)

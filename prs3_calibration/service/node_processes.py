@@ -218,7 +218,7 @@ class NodeProcesses:
         return {node.name: self.start_node(node, (overrides or {}).get(node.name))
                 for node in system}
 
-    def check_running(self):
+    def raise_if_exited(self):
         """Raise NodeProcessError with its output's end if a process has exited."""
         for process in self.processes:
             if process.poll() is not None:

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Locate the package's configuration files (installed share directory, or the checkout)."""
+"""Locate the package's configuration files and check output paths before any work."""
 
 from pathlib import Path
 
@@ -40,3 +40,31 @@ def config_file(name):
         if (place / name).is_file():
             return place / name
     raise FileNotFoundError(f'config file {name!r} not found in ' + ', '.join(map(str, places)))
+
+
+def checked_writable(path, what, create_folder=False):
+    """
+    Return `path` as a Path once a file can be written there, else raise ValueError.
+
+    Probes by opening for append (an existing file is left as it is, a new one is removed
+    again: it is written when the work is done). `what` names the file in the message.
+    `create_folder`: create a missing parent folder first (otherwise a missing folder fails).
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise ValueError(f'{what} {path} is a directory; give a file name')
+    if create_folder:
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise ValueError(f'{what}: cannot create folder {target.parent}: '
+                             f'{error.strerror}') from None
+    existed = target.exists()
+    try:
+        with open(target, 'a'):
+            pass
+    except OSError as error:
+        raise ValueError(f'cannot write {what} {path}: {error.strerror}') from None
+    if not existed:
+        target.unlink()
+    return target

@@ -27,9 +27,9 @@ import math
 import numpy as np
 from prs3_calibration.core.kinematics import KinematicsError
 from prs3_calibration.core.models import model_named
-from prs3_calibration.core.singularity import LOCKED_JOINTS
+from prs3_calibration.core.readings import full_readings
 from prs3_calibration.simulation.simulator import (
-    check_encoder, check_rate, encoder_readings, ReleasePhysics, simulate_release)
+    checked_encoder, checked_rate, encoder_readings, ReleasePhysics, simulate_release)
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,7 @@ def commanded_move(q_from, q_to, rate_hz=1000.0, speed=0.2, min_duration=0.1):
     `min_duration` (s). Samples at k / rate_hz from 0 up to the first one at or after T; the
     move is kinematic (the drives hold the loop closed), not integrated under gravity.
     """
-    rate_hz = check_rate(rate_hz)
+    rate_hz = checked_rate(rate_hz)
     q_from, q_to = (np.asarray(v, dtype=float).reshape(3) for v in (q_from, q_to))
     if not (np.all(np.isfinite(q_from)) and np.all(np.isfinite(q_to))):
         raise ValueError('commanded_move: readings must be finite (m)')
@@ -113,8 +113,8 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
     """
     releases = list(plan)
     physics_options = ReleasePhysics.from_options(physics)
-    rate_hz = check_rate(rate_hz)
-    check_encoder(encoder_resolution, encoder_noise_std)
+    rate_hz = checked_rate(rate_hz)
+    checked_encoder(encoder_resolution, encoder_noise_std)
     sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
     move_seed, *release_seeds = sequence.spawn(len(releases) + 1)
     move_rng = np.random.default_rng(move_seed)
@@ -139,9 +139,7 @@ def simulate_plan(robot, plan, *, rate_hz=1000.0, encoder_resolution=0.0,
                 if later not in ahead:
                     ahead[later] = job(later)
         q_locked = np.asarray(q_locked, dtype=float)
-        target = np.empty(3)
-        target[list(LOCKED_JOINTS[released])] = q_locked
-        target[released] = float(np.mean(q_locked))
+        target = full_readings(released, q_locked[None, :], np.mean(q_locked))[0]
         pose = target if pose is None else pose
         if np.max(np.abs(target - pose)) > 0.0:
             move = commanded_move(pose, target, rate_hz, move_speed)

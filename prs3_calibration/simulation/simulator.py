@@ -67,7 +67,7 @@ import numpy as np
 from numpy.polynomial import chebyshev
 from prs3_calibration.core.kinematics import (
     forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
-from prs3_calibration.core.singularity import LOCKED_JOINTS
+from prs3_calibration.core.readings import checked_release, LOCKED_JOINTS
 from scipy.fft import dct
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
@@ -188,7 +188,7 @@ def encoder_readings(q_true, resolution=0.0, noise_std=0.0, rng=None):
     Gaussian noise of `noise_std` (m) is added, then the value is quantised to multiples of
     `resolution` (m; 0 = none). `rng` is a numpy Generator (needed when noise_std > 0).
     """
-    resolution, noise_std = check_encoder(resolution, noise_std)
+    resolution, noise_std = checked_encoder(resolution, noise_std)
     q = np.array(q_true, dtype=float)
     if noise_std > 0.0:
         if rng is None:
@@ -199,7 +199,7 @@ def encoder_readings(q_true, resolution=0.0, noise_std=0.0, rng=None):
     return q
 
 
-def check_encoder(resolution, noise_std):
+def checked_encoder(resolution, noise_std):
     for name, value in (('encoder_resolution', resolution), ('encoder_noise_std', noise_std)):
         if isinstance(value, bool) or not (isinstance(value, (int, float, np.floating))
                                            and math.isfinite(value) and value >= 0.0):
@@ -207,7 +207,7 @@ def check_encoder(resolution, noise_std):
     return float(resolution), float(noise_std)
 
 
-def check_rate(rate_hz):
+def checked_rate(rate_hz):
     if isinstance(rate_hz, bool) or not (isinstance(rate_hz, (int, float, np.floating))
                                          and math.isfinite(rate_hz) and rate_hz > 0.0):
         raise ValueError(f'rate_hz must be a finite number > 0 (Hz), got {rate_hz!r}')
@@ -625,13 +625,12 @@ def _end_of_motion(curve, series, sigma_nodes, sigma_from, target):
     return sigma_stop
 
 
-def _check_release(released, q_locked, start, physics):
-    if isinstance(released, bool) or not isinstance(released, (int, np.integer)) \
-            or not 0 <= int(released) <= 2:
+def _checked_release(released, q_locked, start, physics):
+    """Return (released, q_locked (2,), start) of one release within the joint limits (m)."""
+    if np.ndim(released) != 0:
         raise ValueError(f'released joint must be 0, 1 or 2, got {released!r}')
-    q_locked = np.asarray(q_locked, dtype=float).reshape(-1)
-    if q_locked.shape != (2,) or not np.all(np.isfinite(q_locked)):
-        raise ValueError(f'q_locked must be 2 finite readings (m), got {q_locked!r}')
+    released, q_locked = checked_release(released, q_locked)
+    released, q_locked = int(released[0]), q_locked[0]
     start = float(np.mean(q_locked)) if start is None else float(start)
     lower, upper = physics.joint_limits
     for name, value in (('q_locked[0]', q_locked[0]), ('q_locked[1]', q_locked[1]),
@@ -639,7 +638,7 @@ def _check_release(released, q_locked, start, physics):
         if not (math.isfinite(value) and lower <= value <= upper):
             raise ValueError(f'{name} = {value!r} m lies outside joint_limits '
                              f'[{lower}, {upper}] m')
-    return int(released), q_locked, start
+    return released, q_locked, start
 
 
 def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resolution=0.0,
@@ -655,9 +654,9 @@ def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resol
     input and SimulationError when the start does not assemble or the curve cannot be traced.
     """
     physics = ReleasePhysics.from_options(physics)
-    rate_hz = check_rate(rate_hz)
-    encoder_resolution, encoder_noise_std = check_encoder(encoder_resolution, encoder_noise_std)
-    released, q_locked, start = _check_release(released, q_locked, start, physics)
+    rate_hz = checked_rate(rate_hz)
+    encoder_resolution, encoder_noise_std = checked_encoder(encoder_resolution, encoder_noise_std)
+    released, q_locked, start = _checked_release(released, q_locked, start, physics)
 
     curve = _ReleaseCurve(robot, released, q_locked)
     q_start = curve.readings(np.array([0.0, 0.0, 0.0, start / curve.scale]))
