@@ -12,35 +12,16 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Check the node-test harness: environment of child processes, stopping them, entry points."""
+"""Check the node-test harness: stopping child processes, entry points, starting the nodes."""
 
-from pathlib import Path
 import signal
-import subprocess
 import sys
 import time
 
 import pytest
 import ros_harness
-from ros_harness import wait_for_message
 
 TIMEOUT_SEC = 10.0
-
-# A child node that publishes its own ROS_DOMAIN_ID, proving it found the ROS libraries and
-# the session's domain through the harness environment.
-PUBLISHER_CHILD = """
-import os, rclpy
-from std_msgs.msg import String
-rclpy.init()
-node = rclpy.create_node('harness_child')
-publisher = node.create_publisher(String, 'harness_check', 10)
-node.create_timer(0.05, lambda: publisher.publish(String(data=os.environ['ROS_DOMAIN_ID'])))
-try:
-    while rclpy.ok():
-        rclpy.spin_once(node, timeout_sec=0.2)
-except Exception:
-    pass
-"""
 
 IGNORES_TERM_CHILD = """
 import signal, time
@@ -58,29 +39,6 @@ def wait_for_output(process, text, timeout_sec):
         time.sleep(0.05)
 
 
-def test_child_process_joins_the_session_domain(ros_processes, ros_node, ros_domain_id):
-    from std_msgs.msg import String
-
-    child = ros_processes.start(sys.executable, '-c', PUBLISHER_CHILD, name='publisher')
-    message = wait_for_message(ros_node, String, 'harness_check', TIMEOUT_SEC)
-    assert message.data == str(ros_domain_id)
-    assert ros_processes.stop(child) is not None
-    assert child.poll() is not None
-
-
-def test_child_environment_finds_both_packages(ros_env, ros_domain_id):
-    assert ros_env['ROS_DOMAIN_ID'] == str(ros_domain_id)
-    assert ros_env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
-    lookup = ('from ament_index_python.packages import get_package_share_directory as share\n'
-              "print(share('prs3_calibration'))\nprint(share('prs3_calibration_msgs'))")
-    completed = subprocess.run([sys.executable, '-c', lookup], env=ros_env, capture_output=True,
-                               text=True, timeout=60, check=False)
-    assert completed.returncode == 0, completed.stderr
-    share_dirs = [Path(line) for line in completed.stdout.splitlines()]
-    assert (share_dirs[0] / 'package.xml').is_file()
-    assert (share_dirs[1] / 'msg' / 'SingularReading.msg').is_file()
-
-
 def test_stop_kills_a_process_that_ignores_sigterm(ros_processes):
     child = ros_processes.start(sys.executable, '-c', IGNORES_TERM_CHILD, name='stubborn')
     wait_for_output(child, 'ready', TIMEOUT_SEC)
@@ -92,11 +50,6 @@ def test_stop_all_terminates_processes(ros_processes):
                 for _ in range(2)]
     ros_processes.stop_all()
     assert [child.poll() for child in children] == [-signal.SIGTERM] * 2
-
-
-@pytest.mark.parametrize('executable', ['driver_sim', 'detector', 'calibrator', 'prs3-calib'])
-def test_console_scripts_are_installed(executable):
-    assert ros_harness.resolve_executable(executable).is_file()
 
 
 def test_unknown_executable_names_the_fix():

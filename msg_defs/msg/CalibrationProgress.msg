@@ -11,8 +11,9 @@ uint8 FAILED=4        # last identification failed; see message
 std_msgs/Header header   # stamp = time this progress report was made, seconds
 uint8 state              # one of the constants above (no unit)
 uint32 readings          # singular readings collected so far (count)
-uint32 iteration         # solver iteration (function evaluations) so far, 0 when not solving (count)
-float64 cost             # current least-squares cost 0.5 * sum(residual^2), square metres;
+uint32 iteration         # solver iterations (Jacobian evaluations) so far, 0 when not solving (count)
+float64 cost             # current cost 0.5 * sum(residual^2) of the readings' unweighted residuals,
+                         # square metres;
                          # NaN when no evaluation stands behind it (before the first one)
 float64 rms_residual     # current RMS of predicted minus measured singular readings, metres;
                          # NaN when no evaluation stands behind it (before the first one)

@@ -21,9 +21,9 @@ commands go last, after ``--ros-args`` (e.g. ``--ros-args -r __ns:=/robot``).
 """
 
 import argparse
-import math
 import sys
 
+from prs3_calibration.apps.argument_types import finite_number, positive_int
 from prs3_calibration.apps.field_commands import add_field_commands, FIELD_COMMANDS
 from prs3_calibration.apps.field_commands import FieldCommandError
 from prs3_calibration.core.model import PARAMETER_NAMES
@@ -37,42 +37,10 @@ class CommandError(Exception):
     """A command could not do its job; the message says why (exit status 1)."""
 
 
-def _non_negative(expected, accepted):
-    """Return an argparse type parsing a finite number >= 0; messages name what it is."""
-    def parse(text):
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'expected {expected}, got {text!r}') from None
-        if not math.isfinite(value) or value < 0.0:
-            raise argparse.ArgumentTypeError(f'must be {accepted}, got {text!r}')
-        return value
-    return parse
-
-
-#: A length in metres; a time scale (simulated seconds per wall second).
-_length = _non_negative('a length in metres', 'a finite length >= 0 m')
-_time_scale = _non_negative('a number', 'a finite number >= 0')
-
-
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be >= 1, got {value}')
-    return value
-
-
-def _seconds(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected seconds, got {text!r}') from None
-    if not math.isfinite(value) or value <= 0.0:
-        raise argparse.ArgumentTypeError(f'must be > 0 s, got {text!r}')
-    return value
+#: A length in metres; a time scale (simulated seconds per wall second); a duration.
+_length = finite_number('a length in metres', 'a finite length >= 0 m', lambda v: v >= 0.0)
+_time_scale = finite_number('a number', 'a finite number >= 0', lambda v: v >= 0.0)
+_seconds = finite_number('seconds', '> 0 s', lambda v: v > 0.0)
 
 
 def _add_fix(parser, help_text):
@@ -153,7 +121,7 @@ def build_parser():
     solve.add_argument('--noise', type=_length, metavar='STD',
                        help='encoder noise std, m (default: unknown, covariance scaled by '
                             'the fit)')
-    solve.add_argument('--max-iterations', type=_positive_int, default=None, metavar='N',
+    solve.add_argument('--max-iterations', type=positive_int, default=None, metavar='N',
                        help='LM iterations allowed (default 100)')
     solve.add_argument('--out', metavar='FILE', help='write the calibrated parameters YAML')
 
@@ -174,7 +142,7 @@ def build_parser():
 
 
 def _plan_count(text):
-    value = _positive_int(text)
+    value = positive_int(text)
     if value > MAX_PLAN_COUNT:
         raise argparse.ArgumentTypeError(f'must be <= {MAX_PLAN_COUNT} releases (the plan '
                                          f'search grows with the count), got {value}')

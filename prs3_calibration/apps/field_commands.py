@@ -26,6 +26,7 @@ import math
 import os
 import sys
 
+from prs3_calibration.apps.argument_types import finite_number, positive_int
 from prs3_calibration.core.model import ANGLE_PARAMETERS, PARAMETER_NAMES
 
 
@@ -34,45 +35,11 @@ class FieldCommandError(Exception):
 
 
 def _positive(expected):
-    def parse(text):
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'expected {expected}, got {text!r}') from None
-        if not math.isfinite(value) or value <= 0.0:
-            raise argparse.ArgumentTypeError(f'must be > 0, got {text!r}')
-        return value
-    return parse
+    return finite_number(expected, '> 0', lambda value: value > 0.0)
 
 
-def _fraction(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a probability, got {text!r}') from None
-    if not 0.0 < value < 0.5:
-        raise argparse.ArgumentTypeError(f'must be in (0, 0.5), got {text!r}')
-    return value
-
-
-def _power(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a probability, got {text!r}') from None
-    if not 0.5 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f'must be in [0.5, 1), got {text!r}')
-    return value
-
-
-def _count(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be >= 1, got {value}')
-    return value
+_fraction = finite_number('a probability', 'in (0, 0.5)', lambda value: 0.0 < value < 0.5)
+_power = finite_number('a probability', 'in [0.5, 1)', lambda value: 0.5 <= value < 1.0)
 
 
 def _change(text):
@@ -174,7 +141,7 @@ def add_field_commands(commands):
                       help='false-alarm rate of the test (default 0.01)')
     plan.add_argument('--power', type=_power, default=0.99, metavar='P',
                       help='detection probability to reach (default 0.99)')
-    plan.add_argument('--max-releases', type=_count, default=9, metavar='N',
+    plan.add_argument('--max-releases', type=positive_int, default=9, metavar='N',
                       help='most releases (default 9)')
 
 

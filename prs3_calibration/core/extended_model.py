@@ -26,13 +26,12 @@ model.
 """
 
 import math
-from pathlib import Path
 
 import numpy as np
-from prs3_calibration.core.model import KinematicParameters, YAML_METADATA_KEYS
+from prs3_calibration.core.model import KinematicParameters, with_metadata, YAML_METADATA_KEYS
 from prs3_calibration.core.models import cross, EZ, KinematicModel, leg_angle_upper_bound
 from prs3_calibration.core.models import unit
-import yaml
+from prs3_calibration.core.yaml_files import read_yaml, write_yaml
 
 #: Per-branch fields in vector order, with their sizes.
 BRANCH_FIELDS = (('a', 3), ('theta', 1), ('gamma', 1), ('tilt', 1), ('yaw', 1), ('l', 1),
@@ -315,27 +314,12 @@ class ExtendedParameters:
     @classmethod
     def from_yaml(cls, path):
         """Load parameters from a YAML file (radians, metres); a 12-parameter file is accepted."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as error:
-            raise ValueError(f'cannot read parameter file {path}: {error.strerror}') from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ValueError(f'{path}: not valid YAML: {error}') from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_yaml(path, 'parameter'), source=str(path))
 
     def to_yaml(self, path, extra=None):
         """Write the parameters (and optional metadata `extra`, see YAML_METADATA_KEYS)."""
-        data = self.as_dict()
-        for key, value in (extra or {}).items():
-            if key not in YAML_METADATA_KEYS:
-                raise ValueError(f'unknown metadata key {key!r}; accepted: '
-                                 f'{", ".join(sorted(YAML_METADATA_KEYS))}')
-            data[key] = value
-        header = '# 3-PRS kinematic parameters, extended model (radians, metres)\n'
-        Path(path).write_text(header + yaml.safe_dump(data, sort_keys=False))
+        write_yaml(path, '# 3-PRS kinematic parameters, extended model (radians, metres)\n',
+                   with_metadata(self.as_dict(), extra))
 
     def approximate_12(self):
         """
@@ -384,13 +368,7 @@ def load_parameters(path):
     A file without a `model` key (or model: '12') is a 12-parameter file; model: extended an
     extended one; any other model name is refused naming the accepted ones.
     """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as error:
-        raise ValueError(f'cannot read parameter file {path}: {error.strerror}') from None
-    except yaml.YAMLError as error:
-        raise ValueError(f'{path}: not valid YAML: {error}') from None
+    data = read_yaml(path, 'parameter')
     if isinstance(data, dict) and str(data.get('model', '12')) != '12':
         return ExtendedParameters.from_dict(data, source=str(path))
     if isinstance(data, dict):

@@ -15,11 +15,10 @@
 """The 12 kinematic parameters of a 3-PRS robot: vector order, validation and YAML I/O."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 from prs3_calibration.core.models import EZ, KinematicModel, leg_angle_upper_bound
-import yaml
+from prs3_calibration.core.yaml_files import read_yaml, write_yaml
 
 #: Parameter names in the order used everywhere (vectors, YAML, messages).
 PARAMETER_NAMES = (
@@ -33,6 +32,16 @@ ANGLE_PARAMETERS = frozenset({'alpha', 'beta', 'gamma1', 'gamma2', 'gamma3'})
 #: Keys a parameter YAML file may hold besides the parameters (written by the calibrator).
 YAML_METADATA_KEYS = frozenset({'std_dev', 'calibration', 'description'})
 _YAML_PARAMETER_KEYS = ('alpha', 'beta', 'r_p', 'l', 'gamma', 'd0')
+
+
+def with_metadata(data, extra):
+    """Return parameter YAML `data` with the metadata `extra` added, or raise naming a bad key."""
+    for key, value in (extra or {}).items():
+        if key not in YAML_METADATA_KEYS:
+            raise ValueError(f'unknown metadata key {key!r}; accepted: '
+                             f'{", ".join(sorted(YAML_METADATA_KEYS))}')
+        data[key] = value
+    return data
 
 
 def parameter_index(name):
@@ -199,27 +208,12 @@ class KinematicParameters:
     @classmethod
     def from_yaml(cls, path):
         """Load parameters from a YAML file (radians, metres)."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as error:
-            raise ValueError(f'cannot read parameter file {path}: {error.strerror}') from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ValueError(f'{path}: not valid YAML: {error}') from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_yaml(path, 'parameter'), source=str(path))
 
     def to_yaml(self, path, extra=None):
         """Write the parameters (and optional metadata `extra`, see YAML_METADATA_KEYS) to YAML."""
-        data = self.as_dict()
-        for key, value in (extra or {}).items():
-            if key not in YAML_METADATA_KEYS:
-                raise ValueError(f'unknown metadata key {key!r}; accepted: '
-                                 f'{", ".join(sorted(YAML_METADATA_KEYS))}')
-            data[key] = value
-        header = '# 3-PRS kinematic parameters (radians, metres)\n'
-        Path(path).write_text(header + yaml.safe_dump(data, sort_keys=False))
+        write_yaml(path, '# 3-PRS kinematic parameters (radians, metres)\n',
+                   with_metadata(self.as_dict(), extra))
 
     @classmethod
     def nominal(cls):

@@ -26,10 +26,9 @@ YAML layout (metres)::
 
 from dataclasses import dataclass
 import math
-from pathlib import Path
 
 import numpy as np
-import yaml
+from prs3_calibration.core.yaml_files import read_yaml, write_yaml
 
 
 @dataclass(frozen=True)
@@ -73,9 +72,8 @@ class Plan:
 
     def to_yaml(self, path):
         """Write the plan to a YAML file."""
-        Path(path).write_text('# 3-PRS measurement plan (metres)\n'
-                              + yaml.safe_dump(self.to_dict(), sort_keys=False,
-                                               default_flow_style=None))
+        write_yaml(path, '# 3-PRS measurement plan (metres)\n', self.to_dict(),
+                   default_flow_style=None)
 
     @classmethod
     def from_dict(cls, data, source='plan'):
@@ -102,11 +100,4 @@ class Plan:
     @classmethod
     def from_yaml(cls, path):
         """Load a plan from a YAML file."""
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except OSError as error:
-            raise ValueError(f'cannot read plan file {path}: {error.strerror}') from None
-        except yaml.YAMLError as error:
-            raise ValueError(f'{path}: not valid YAML: {error}') from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_yaml(path, 'plan'), source=str(path))

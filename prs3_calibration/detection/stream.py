@@ -89,7 +89,8 @@ class StampedReading:
     A detected singular reading with its peak stamp as in the node's SingularReading message.
 
     `released` joint index (0-2); `q` (3,) encoder readings at the peak (m); `stamp` (sec,
-    nanosec) of the fitted peak; `fit_rms` (m) and `samples` of the peak fit.
+    nanosec) of the fitted peak; `fit_rms` (m) and `samples` of the peak fit; `peak_std` (m)
+    the standard error of the fitted peak value (NaN if unknown).
     """
 
     released: int
@@ -97,6 +98,7 @@ class StampedReading:
     stamp: tuple
     fit_rms: float
     samples: int
+    peak_std: float = math.nan
 
 
 class JointStateStream:
@@ -105,11 +107,13 @@ class JointStateStream:
 
     `joint_names` are the names of joints 0, 1, 2; `settings` are SingularityDetector keyword
     arguments (metres, seconds), e.g. from :func:`detector_settings_from_yaml`. Raises
-    ValueError naming a bad setting.
+    ValueError naming a bad setting. `on_reject(kind, detail)`, if given, is called for every
+    dropped message (kind one of MESSAGE_REJECTION_KINDS), e.g. to log it.
     """
 
-    def __init__(self, joint_names=DEFAULT_JOINT_NAMES, **settings):
+    def __init__(self, joint_names=DEFAULT_JOINT_NAMES, on_reject=None, **settings):
         self.joint_names = checked_joint_names(joint_names)
+        self.on_reject = on_reject
         self.detector = SingularityDetector(joint_count=3, **settings)
         self.rejections = dict.fromkeys(MESSAGE_REJECTION_KINDS, 0)
         self.first_rejection = {}
@@ -141,6 +145,8 @@ class JointStateStream:
     def _reject(self, kind, detail=''):
         self.rejections[kind] += 1
         self.first_rejection.setdefault(kind, (self.messages, detail))
+        if self.on_reject is not None:
+            self.on_reject(kind, detail)
         return []
 
     def feed(self, sec, nanosec, names, positions):
@@ -167,7 +173,8 @@ class JointStateStream:
         self.readings += len(found)
         return [StampedReading(int(reading.released), tuple(float(v) for v in reading.q),
                                split_stamp(self._origin_sec, reading.stamp),
-                               float(reading.fit_rms), int(reading.samples))
+                               float(reading.fit_rms), int(reading.samples),
+                               float(reading.peak_std))
                 for reading in found]
 
     def rejected(self):

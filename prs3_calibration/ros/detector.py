@@ -15,20 +15,22 @@
 """
 Detector node: sensor_msgs/JointState on ``joint_states`` in, SingularReading out.
 
-A thin wrapper over :class:`prs3_calibration.detection.detector.SingularityDetector`: it maps the
-message's joint names onto the configured order, converts header stamps (never arrival time) to
-seconds, feeds the detector and publishes each reading on ``output_topic`` (default
-``singular_readings``, relative so namespaces and remapping apply). Bad messages are dropped,
-counted and logged once per kind; the node never dies on input.
+A thin wrapper over :class:`prs3_calibration.detection.stream.JointStateStream` (which maps the
+message's joint names onto the configured order, converts header stamps, never arrival time, to
+seconds and feeds the :class:`~prs3_calibration.detection.detector.SingularityDetector`): it
+publishes each reading on ``output_topic`` (default ``singular_readings``, relative so namespaces
+and remapping apply). Bad messages are dropped, counted and logged once per kind; the node never
+dies on input.
 """
 
 import sys
 
-from prs3_calibration.detection.detector import SingularityDetector
-from prs3_calibration.detection.stream import checked_joint_names
+from builtin_interfaces.msg import Time
+from prs3_calibration.detection.stream import checked_joint_names, JointStateStream
+from prs3_calibration.detection.stream import MESSAGE_REJECTION_KINDS
 from prs3_calibration.ros.interface import (
     DEFAULT_JOINT_NAMES, JOINT_STATES_DEPTH, joint_states_qos, JOINT_STATES_TOPIC, READINGS_QOS,
-    READINGS_TOPIC, stamp_message)
+    READINGS_TOPIC)
 from prs3_calibration.ros.parameters import (
     declare_parameters, integer, number, one_of, ParameterError, ParameterSpec)
 from prs3_calibration.ros.runner import run_node
@@ -75,13 +77,6 @@ DETECTOR_PARAMETERS = (
 )
 EXECUTOR_KINDS = ('single_threaded', 'events')
 
-# Message-level rejections (before the detector sees a sample), logged once per kind.
-MESSAGE_REJECTION_KINDS = {
-    'missing_stamp': 'header stamp is zero (unset)',
-    'name_position_mismatch': 'name and position arrays differ in length',
-    'missing_joint': 'a configured joint is missing from the message',
-    'duplicate_joint_name': 'a joint name appears twice in the message',
-}
 SAMPLE_REJECTION_TEXT = {
     'non_finite_stamp': 'non-finite stamp',
     'non_finite_position': 'NaN or infinite position',
@@ -143,19 +138,16 @@ class DetectorNode(Node):
         self.executor_kind = values['executor']
         queue_depth = values['queue_depth']
         try:
-            self.detector = SingularityDetector(joint_count=3, **settings)
+            self.stream = JointStateStream(self.joint_names, on_reject=self._log_rejection,
+                                           **settings)
         except ValueError as error:
             raise ParameterError(str(error)) from error
-        self.rejections = dict.fromkeys(MESSAGE_REJECTION_KINDS, 0)
+        self.detector = self.stream.detector
         self._logged_kinds = set()
         self._sample_rejections_seen = 0
         self._restarts_seen = 0
         self._abandoned_seen = 0
-        self._name_order = None
-        self._index = None
-        self._origin_sec = None
         self.readings_published = 0
-        self.messages_received = 0
         self._publisher = self.create_publisher(SingularReading, output_topic, READINGS_QOS)
         self._subscription = self.create_subscription(
             JointState, JOINT_STATES_TOPIC, self._on_joint_state, joint_states_qos(queue_depth))
@@ -168,8 +160,17 @@ class DetectorNode(Node):
 
     # -- input ------------------------------------------------------------------------------
 
-    def _reject(self, kind, detail=''):
-        self.rejections[kind] += 1
+    @property
+    def messages_received(self):
+        """Return how many joint_states messages arrived (count)."""
+        return self.stream.messages
+
+    @property
+    def rejections(self):
+        """Return {kind: count} of the messages dropped before the detector (all kinds)."""
+        return self.stream.rejections
+
+    def _log_rejection(self, kind, detail):
         self._log_once(kind, MESSAGE_REJECTION_KINDS[kind], detail)
 
     def _log_once(self, kind, text, detail=''):
@@ -180,43 +181,13 @@ class DetectorNode(Node):
             f'dropping bad joint_states input: {text}{detail} (logged once; further '
             f'occurrences are only counted)')
 
-    def _joint_index(self, names):
-        """Return the message index of each configured joint, or a rejection kind."""
-        if names != self._name_order:
-            order = {}
-            for position, name in enumerate(names):
-                if name in order:
-                    return 'duplicate_joint_name', f': {name!r}'
-                order[name] = position
-            missing = [name for name in self.joint_names if name not in order]
-            if missing:
-                return 'missing_joint', f': {missing} not in {list(names)}'
-            extra = sorted(set(order) - set(self.joint_names))
-            if extra:
-                if 'extra_joints' not in self._logged_kinds:
-                    self._logged_kinds.add('extra_joints')
-                    self.get_logger().info(f'ignoring joints not configured: {extra}')
-            self._name_order = list(names)
-            self._index = [order[name] for name in self.joint_names]
-        return self._index, ''
-
     def _on_joint_state(self, msg):
-        self.messages_received += 1
         stamp = msg.header.stamp
-        if stamp.sec == 0 and stamp.nanosec == 0:
-            return self._reject('missing_stamp')
-        names, positions = msg.name, msg.position
-        if len(names) != len(positions):
-            return self._reject('name_position_mismatch',
-                                f': {len(names)} names, {len(positions)} positions')
-        index, detail = self._joint_index(names)
-        if isinstance(index, str):
-            return self._reject(index, detail)
-        if self._origin_sec is None:
-            # Seconds relative to a whole-second origin keep sub-nanosecond float resolution.
-            self._origin_sec = stamp.sec
-        seconds = (stamp.sec - self._origin_sec) + stamp.nanosec * 1e-9
-        readings = self.detector.update(seconds, [positions[i] for i in index])
+        readings = self.stream.feed(stamp.sec, stamp.nanosec, msg.name, msg.position)
+        if self.stream.ignored_joints and 'extra_joints' not in self._logged_kinds:
+            self._logged_kinds.add('extra_joints')
+            self.get_logger().info(
+                f'ignoring joints not configured: {list(self.stream.ignored_joints)}')
         rejected = sum(self.detector.diagnostics.values())
         if rejected != self._sample_rejections_seen:
             self._sample_rejections_seen = rejected
@@ -256,7 +227,7 @@ class DetectorNode(Node):
 
     def _publish(self, reading, frame_id):
         msg = SingularReading()
-        msg.header.stamp = stamp_message(self._origin_sec, reading.stamp)
+        msg.header.stamp = Time(sec=reading.stamp[0], nanosec=reading.stamp[1])
         msg.header.frame_id = frame_id
         msg.released_joint = reading.released
         msg.position = [float(value) for value in reading.q]

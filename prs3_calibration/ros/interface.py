@@ -22,9 +22,7 @@ names themselves live in the rclpy-free :mod:`prs3_calibration.service.wiring`.
 """
 
 import json
-import math
 
-from builtin_interfaces.msg import Time
 import numpy as np
 from prs3_calibration.core.extended_model import BRANCH_FIELDS, ExtendedParameters
 from prs3_calibration.core.model import KinematicParameters
@@ -105,15 +103,6 @@ def extended_vector(msg):
         for name, size in BRANCH_FIELDS:
             vector += list(getattr(msg, name)[i * size:(i + 1) * size])
     return vector
-
-
-def stamp_message(origin_sec, seconds):
-    """Return a builtin_interfaces/Time for ``origin_sec + seconds`` (seconds)."""
-    whole = math.floor(seconds)
-    nanosec = int(round((seconds - whole) * 1e9))
-    if nanosec >= 1_000_000_000:
-        whole, nanosec = whole + 1, nanosec - 1_000_000_000
-    return Time(sec=int(origin_sec + whole), nanosec=nanosec)
 
 
 def event_message(event):
