@@ -14,10 +14,12 @@
 
 """Robots and reading generators shared by the calibration and planning tests."""
 
+import functools
 import math
 
 import numpy as np
-from prs3_calibration import KinematicParameters, Reading, solve_folds
+from prs3_calibration import candidate_configurations, KinematicParameters, Plan, Reading
+from prs3_calibration import solve_folds
 
 DEG = math.pi / 180.0
 
@@ -42,3 +44,23 @@ def readings_of(robot, plan, noise_std=0.0, rng=None):
     if noise_std:
         q = q + rng.normal(0.0, noise_std, size=q.shape)
     return [Reading(int(joint), triple) for joint, triple in zip(plan.released, q)]
+
+
+#: Base robots that tests plan from, by name.
+BASES = {'nominal': KinematicParameters.nominal(), 'asymmetric': ASYMMETRIC}
+
+
+@functools.lru_cache(maxsize=None)
+def _fine_candidates(base_name):
+    return candidate_configurations(BASES[base_name], step=0.015)
+
+
+def fine_candidates(base_name):
+    """
+    Return candidate_configurations(base, step=0.015 m) of the base robot `base_name`.
+
+    Computed once per test session (each is ~10 s of CPU, and several test files plan from
+    the same set); every call returns a fresh copy, so a test cannot change another's.
+    """
+    candidates = _fine_candidates(base_name)
+    return Plan(candidates.released.copy(), candidates.q_locked.copy())

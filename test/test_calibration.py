@@ -16,21 +16,19 @@
 
 import numpy as np
 from prs3_calibration import (
-    calibrate, CalibrationError, candidate_configurations, forward_kinematics, grid_plan,
+    calibrate, CalibrationError, forward_kinematics, grid_plan,
     HeightReference, KinematicParameters, load_references, paper_plan, PARAMETER_NAMES, Plan,
     Reading)
 import pytest
-from robots import ASYMMETRIC, perturbed, readings_of
+from robots import BASES, fine_candidates, perturbed, readings_of
 
 NOMINAL = KinematicParameters.nominal()
-BASES = {'nominal': NOMINAL, 'asymmetric': ASYMMETRIC}
 
 
 @pytest.fixture(scope='module')
 def unequal_plans():
     """Return a 75-release grid plan with unequal locks over the feasible band, per base."""
-    return {name: grid_plan(candidate_configurations(base, step=0.015), 75)
-            for name, base in BASES.items()}
+    return {name: grid_plan(fine_candidates(name), 75) for name in BASES}
 
 
 @pytest.mark.parametrize('base_name', sorted(BASES))

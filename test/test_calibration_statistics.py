@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 from prs3_calibration import (
-    calibrate, CalibrationError, candidate_configurations, grid_plan, KinematicParameters,
+    calibrate, CalibrationError, grid_plan, KinematicParameters,
     PARAMETER_NAMES, Plan, Reading)
 from prs3_calibration.core.calibration import (
     ADEQUACY_SIGNIFICANCE, DEFAULT_HEIGHT_PRIOR_STD, RESIDUAL_CEILING, solver_message)
@@ -30,7 +30,7 @@ from prs3_calibration.core.planning import optimal_plan
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.service.solve import solve, solve_settings
 import pytest
-from robots import perturbed, readings_of
+from robots import fine_candidates, perturbed, readings_of
 from synthetic_readings import PLAN_FILE, true_robot
 
 NOMINAL = KinematicParameters.nominal()
@@ -41,7 +41,7 @@ D0 = [PARAMETER_NAMES.index(n) for n in ('d01', 'd02', 'd03')]
 @pytest.fixture(scope='module')
 def plan():
     """Return a 48-release grid plan with unequal locks over the nominal's feasible band."""
-    return grid_plan(candidate_configurations(NOMINAL, step=0.015), 48)
+    return grid_plan(fine_candidates('nominal'), 48)
 
 
 @pytest.fixture(scope='module')

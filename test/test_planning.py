@@ -28,7 +28,7 @@ from prs3_calibration import (
 from prs3_calibration.core.model import ANGLE_PARAMETERS
 from prs3_calibration.core.planning import VARIATION, workspace
 import pytest
-from robots import perturbed, readings_of
+from robots import fine_candidates, perturbed, readings_of
 
 NOMINAL = KinematicParameters.nominal()
 NOISE = 1e-6
@@ -140,7 +140,7 @@ def test_validate_separates_the_vertical_offset(study):
 
 
 def test_plans_use_priors_and_height_references():
-    candidates = candidate_configurations(NOMINAL, step=0.015)
+    candidates = fine_candidates('nominal')
     space = workspace(NOMINAL, count=100)
     reference = HeightReference([0.26, 0.26, 0.26], 0.39, 1e-6)
     unreferenced = optimal_plan(NOMINAL, 24, NOISE, fixed=(), candidates=candidates,
