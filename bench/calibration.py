@@ -32,7 +32,7 @@ import time
 import numpy as np
 from prs3_calibration import (
     calibrate, candidate_configurations, grid_plan, KinematicParameters, optimal_plan,
-    paper_plan, predict_accuracy, Reading, singular_reading_bisection, solve_folds, validate)
+    paper_plan, pose_error, predict_accuracy, Reading, singular_reading_bisection, solve_folds)
 from prs3_calibration.core.planning import workspace
 from scipy.optimize import least_squares
 
@@ -113,7 +113,7 @@ def accuracy(nominal, true, runs, noises, seed=0):
              'grid (48)': grid_plan(candidates, 48),
              'optimal (48)': optimal_plan(nominal, 48, 1e-6, fixed=('d01',),
                                           candidates=candidates, space=space)}
-    before = validate(nominal, true).rms_position
+    before = pose_error(nominal, true).rms_position
     print(f'\n== Accuracy: RMS platform position error over the working space, {runs} runs ==')
     print(f'uncalibrated (nominal model): {before * 1e6:.0f} um')
     print(f'{"plan":<14} {"noise":>6} {"reference":<10} {"predicted um":>13} '
@@ -132,7 +132,7 @@ def accuracy(nominal, true, runs, noises, seed=0):
                         result = calibrate(readings_of(true, plan, noise, rng), initial,
                                            fixed=fixed, noise_std=noise)
                         failed += not result.success
-                        errors.append(validate(result.parameters, true).rms_position)
+                        errors.append(pose_error(result.parameters, true).rms_position)
                     except ValueError:     # no result, or a model too wrong to command poses
                         failed += 1
                 mc = np.sqrt(np.mean(np.square(errors))) if errors else float('nan')

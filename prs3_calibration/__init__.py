@@ -32,7 +32,8 @@ _EXPORTS = {
     'prs3_calibration.core.plan': ('Plan',),
     'prs3_calibration.core.planning': (
         'AccuracyPrediction', 'candidate_configurations', 'grid_plan', 'optimal_plan',
-        'paper_plan', 'PoseError', 'predict_accuracy', 'validate'),
+        'paper_plan', 'predict_accuracy'),
+    'prs3_calibration.core.pose_error': ('pose_error', 'PoseError'),
     'prs3_calibration.core.singularity': (
         'Folds', 'NoSingularityError', 'singular_reading', 'singular_reading_bisection',
         'singular_reading_derivatives', 'solve_folds', 'trace_release'),
@@ -63,8 +64,8 @@ __all__ = [
     'candidate_configurations', 'DetectedReading', 'Folds', 'forward_kinematics', 'grid_plan',
     'HeightReference', 'inverse_kinematics', 'KinematicParameters', 'KinematicsError',
     'load_references', 'NoAssemblyError', 'NoSingularityError', 'optimal_plan', 'paper_plan',
-    'PARAMETER_NAMES', 'Plan', 'PoseError', 'predict_accuracy', 'Reading', 'singular_reading',
-    'singular_reading_bisection', 'singular_reading_derivatives', 'SingularityDetector',
-    'solve_folds', 'trace_release', 'UnreachablePoseError', 'validate',
+    'PARAMETER_NAMES', 'Plan', 'pose_error', 'PoseError', 'predict_accuracy', 'Reading',
+    'singular_reading', 'singular_reading_bisection', 'singular_reading_derivatives',
+    'SingularityDetector', 'solve_folds', 'trace_release', 'UnreachablePoseError',
     'ReleaseOutcome', 'ReleaseResult', 'simulate_plan', 'simulate_release', 'SimulationError',
 ]

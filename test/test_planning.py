@@ -24,7 +24,7 @@ import math
 import numpy as np
 from prs3_calibration import (
     calibrate, candidate_configurations, grid_plan, HeightReference, KinematicParameters,
-    optimal_plan, paper_plan, PARAMETER_NAMES, predict_accuracy, solve_folds, validate)
+    optimal_plan, paper_plan, PARAMETER_NAMES, pose_error, predict_accuracy, solve_folds)
 from prs3_calibration.core.model import ANGLE_PARAMETERS
 from prs3_calibration.core.planning import VARIATION, workspace
 import pytest
@@ -53,7 +53,7 @@ def study():
         assert result.success, result.message
         errors.append(result.parameters.as_vector() - true.as_vector())
         std_devs.append(result.std_dev)
-        pose.append(validate(result.parameters, true).rms_position)
+        pose.append(pose_error(result.parameters, true).rms_position)
     return {'true': true, 'candidates': candidates, 'space': space, 'plan': plan,
             'prediction': prediction, 'errors': np.array(errors),
             'std_devs': np.array(std_devs), 'pose': np.array(pose)}
@@ -90,7 +90,7 @@ def test_optimal_plan_beats_grid_and_d_optimal(study):
 
 
 def test_paper_plan_is_worse_than_not_calibrating(study):
-    uncalibrated = validate(NOMINAL, study['true']).rms_position
+    uncalibrated = pose_error(NOMINAL, study['true']).rms_position
     assert 1e-3 < uncalibrated < 6e-3       # "a few mm" of pose error before calibration
     paper = predict_accuracy(paper_plan(NOMINAL), NOMINAL, NOISE, space=study['space'])
     assert paper.position_rms > uncalibrated, (paper.position_rms, uncalibrated)
@@ -123,16 +123,16 @@ def test_paper_plan_layout():
         paper_plan(NOMINAL, band=(0.05, 0.6))
 
 
-def test_validate_separates_the_vertical_offset(study):
+def test_pose_error_separates_the_vertical_offset(study):
     true = study['true']
-    same = validate(true, true)
+    same = pose_error(true, true)
     assert same.rms_position <= 1e-12 and same.rms_orientation <= 1e-12
     # The weak direction without a reference (a common d0 shift with matching l, gamma, r_p)
     # lifts the platform almost uniformly (docs/design.md section 4): the relative error is small.
     result = calibrate(readings_of(true, study['plan']), NOMINAL, height_prior_std=None)
     weak = result.weak_direction / np.mean(result.weak_direction[9:])
     shifted = KinematicParameters.from_vector(true.as_vector() + 1e-4 * weak)
-    report = validate(shifted, true)
+    report = pose_error(shifted, true)
     assert report.rms_position > 5e-5
     assert report.rms_position_relative < report.rms_position / 5
     assert math.isclose(abs(report.vertical_offset), report.rms_position, rel_tol=0.2)

@@ -35,7 +35,7 @@ import numpy as np
 from prs3_calibration.apps.report import parameter_table
 from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
 from prs3_calibration.core.plan import Plan
-from prs3_calibration.core.planning import validate
+from prs3_calibration.core.pose_error import pose_error
 from prs3_calibration.service.dataset import ReadingDataset
 from prs3_calibration.service.node_processes import (
     NodeProcessError, NodeProcesses, reserved_domain_id, ros_environment)
@@ -277,12 +277,12 @@ def run(args):
                'true': truth.as_vector().tolist(), 'readings': int(collector.readings),
                'pose_error_before': None, 'pose_error_after': None,
                'pose_error_after_relative': None}
-    before = validate(nominal, truth)
+    before = pose_error(nominal, truth)
     summary['pose_error_before'] = before.rms_position
     if success:
         estimate = KinematicParameters.from_vector(parameters_vector(response.parameters))
         std_dev = np.array(parameters_vector(response.std_dev))
-        after = validate(estimate, truth)
+        after = pose_error(estimate, truth)
         summary.update(estimate=estimate.as_vector().tolist(), std_dev=std_dev.tolist(),
                        readings=int(response.readings_used),
                        pose_error_after=after.rms_position,

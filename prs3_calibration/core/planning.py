@@ -18,7 +18,7 @@ Measurement plans and the accuracy they promise, before the robot moves (docs/de
 Candidates are releases (released joint, two locked readings) over the feasible band that stay
 feasible when the parameters vary by a few mm / tenths of a degree. Plans: the paper's (3 joints
 x 4 equal levels), a regular grid, and a greedy optimal plan that minimises the predicted RMS
-platform position error over the working space. `validate` measures that error for a
+platform position error over the working space. core.pose_error measures the pose errors of a
 calibrated model against the true robot.
 """
 
@@ -29,7 +29,6 @@ import numpy as np
 from prs3_calibration.core.calibration import observation_system
 from prs3_calibration.core.gauge import gauge_held_names
 from prs3_calibration.core.kinematics import assemble, forward_kinematics, geometry
-from prs3_calibration.core.kinematics import inverse_kinematics_masked
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
 from prs3_calibration.core.models import model_named
 from prs3_calibration.core.plan import Plan
@@ -388,54 +387,3 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
         progress(total, total)
     picks = sorted(picks, key=lambda i: (candidates.released[i], *candidates.q_locked[i]))
     return candidates.take(picks)
-
-
-@dataclass(frozen=True)
-class PoseError:
-    """
-    Pose error of a calibrated model against the true robot over a working-space set.
-
-    Positions in m, orientations in rad. `*_relative` with the common vertical offset (the
-    mean z error, `vertical_offset`) removed. `poses` the number of poses compared.
-    """
-
-    rms_position: float
-    max_position: float
-    rms_orientation: float
-    max_orientation: float
-    rms_position_relative: float
-    max_position_relative: float
-    vertical_offset: float
-    poses: int
-
-
-def validate(params_hat, params_true, count=300, band=LOCK_BAND, seed=0):
-    """
-    Return the :class:`PoseError` of the model `params_hat` on the robot `params_true`.
-
-    Target poses are the true robot's poses at random readings in `band`; the controller
-    commands q = IDS(params_hat, target) and the robot reaches FDS(params_true, q). Poses the
-    model or the robot cannot reach are left out (`poses` counts the rest).
-    """
-    rng = np.random.default_rng(seed)
-    triples = rng.uniform(band[0], band[1], size=(count, 3))
-    lam, ok = assemble(params_true, triples)
-    target = forward_kinematics(params_true, triples[ok], lam0=lam[ok])
-    psi, theta = target.tilt
-    command, _, reason = inverse_kinematics_masked(params_hat, target.position[:, 2], psi, theta)
-    reached = reason == ''
-    lam, moved = assemble(params_true, command[reached])
-    if not np.any(moved):
-        raise ValueError('no pose of the working-space set is reachable by both models')
-    actual = forward_kinematics(params_true, command[reached][moved], lam0=lam[moved])
-    ep = actual.position - target.position[reached][moved]
-    er = _rotation_vector(actual.rotation @ np.swapaxes(target.rotation[reached][moved], -1, -2))
-    offset = float(ep[:, 2].mean())
-    relative = ep.copy()
-    relative[:, 2] -= offset
-    norm_p, norm_r, norm_rel = (np.linalg.norm(e, axis=1) for e in (ep, er, relative))
-    return PoseError(
-        rms_position=float(np.sqrt(np.mean(norm_p ** 2))), max_position=float(norm_p.max()),
-        rms_orientation=float(np.sqrt(np.mean(norm_r ** 2))), max_orientation=float(norm_r.max()),
-        rms_position_relative=float(np.sqrt(np.mean(norm_rel ** 2))),
-        max_position_relative=float(norm_rel.max()), vertical_offset=offset, poses=len(ep))
