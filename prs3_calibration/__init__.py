@@ -23,8 +23,9 @@ rclpy.
 # that a node importing one subpackage (a detector needs no solver) starts in seconds.
 _EXPORTS = {
     'prs3_calibration.core.calibration': (
-        'calibrate', 'CalibrationError', 'CalibrationResult', 'HeightReference',
-        'load_references', 'Reading'),
+        'calibrate', 'CalibrationError', 'CalibrationResult', 'Reading'),
+    'prs3_calibration.core.references': (
+        'HeightReference', 'load_references', 'PointReference'),
     'prs3_calibration.core.kinematics': (
         'Assembly', 'forward_kinematics', 'inverse_kinematics', 'KinematicsError',
         'NoAssemblyError', 'UnreachablePoseError'),
@@ -64,8 +65,8 @@ __all__ = [
     'candidate_configurations', 'DetectedReading', 'Folds', 'forward_kinematics', 'grid_plan',
     'HeightReference', 'inverse_kinematics', 'KinematicParameters', 'KinematicsError',
     'load_references', 'NoAssemblyError', 'NoSingularityError', 'optimal_plan', 'paper_plan',
-    'PARAMETER_NAMES', 'Plan', 'pose_error', 'PoseError', 'predict_accuracy', 'Reading',
-    'singular_reading', 'singular_reading_bisection', 'singular_reading_derivatives',
+    'PARAMETER_NAMES', 'Plan', 'PointReference', 'pose_error', 'PoseError', 'predict_accuracy',
+    'Reading', 'singular_reading', 'singular_reading_bisection', 'singular_reading_derivatives',
     'SingularityDetector', 'solve_folds', 'trace_release', 'UnreachablePoseError',
     'ReleaseOutcome', 'ReleaseResult', 'simulate_plan', 'simulate_release', 'SimulationError',
 ]

@@ -149,7 +149,8 @@ def build_parser():
                             'config/nominal_robot.yaml)')
     _add_fix(solve, 'hold these parameters at their initial values (give DATASET first)')
     solve.add_argument('--references', metavar='FILE',
-                       help='absolute references YAML (priors: e.g. a homing d01; heights)')
+                       help='absolute references YAML (priors: e.g. a homing d01; heights; '
+                            'points: platform x, y, z)')
     solve.add_argument('--noise', type=_length, metavar='STD',
                        help='encoder noise std, m (default: unknown, covariance scaled by '
                             'the fit)')

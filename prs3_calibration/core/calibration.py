@@ -17,8 +17,8 @@ Identification of the 12 parameters from singular readings (docs/design.md secti
 
 Levenberg-Marquardt (scipy.optimize.least_squares, MINPACK) on the residuals
 predicted - measured singular reading, with the analytic envelope Jacobian and fold solves
-warm-started from the previous iterate. Optional priors, fixed parameters and absolute height
-references make the problem observable; the result carries the covariance, condition number and
+warm-started from the previous iterate. Optional priors, fixed parameters and absolute references
+(measured platform points, core.references) make the problem observable; the result carries the covariance, condition number and
 the weakest parameter combination so that a user sees how far to trust it.
 """
 
@@ -26,14 +26,16 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-from prs3_calibration.core.gauge import gauge_held_names, gauge_representative
-from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
+from prs3_calibration.core.gauge import gauge_representative
+from prs3_calibration.core.kinematics import KinematicsError
 from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
 from prs3_calibration.core.models import model_named, model_of_vector
+from prs3_calibration.core.references import absolute_reference, D0_NAMES, gauge_held
+from prs3_calibration.core.references import HeightReference, PointReference
+from prs3_calibration.core.references import reference_row_count, reference_rows
 from prs3_calibration.core.singularity import LOCKED_JOINTS, solve_folds
 from scipy.optimize import least_squares
 import scipy.stats
-import yaml
 
 #: Reading weight (m) used when the encoder noise is unknown; the covariance is then scaled
 #: by the reduced chi-square of the fit.
@@ -64,14 +66,6 @@ MAX_EXCLUDED_FRACTION = 0.25
 #: Default std (m) of the prior that holds the common height (mean d0) at the initial
 #: parameters' value when no absolute reference fixes it: their stated tolerance.
 DEFAULT_HEIGHT_PRIOR_STD = 1e-3
-#: Prior standard deviation (m) below which a prior on a d0 counts as a homing reference.
-HOMING_PRIOR_STD = 1e-5
-#: What fixes the frames of an extended-model calibration (its reference note and warning).
-GAUGE_NOTE = ('extended model: the base and platform frames are those of the gauge convention '
-              '(d01 held at its initial value); absolute accuracy in an external frame needs '
-              'an external registration (measured platform points), which encoder-only '
-              'readings cannot give')
-_D0_NAMES = ('d01', 'd02', 'd03')
 
 
 class CalibrationError(ValueError):
@@ -160,29 +154,6 @@ def _checked_std(std):
     return value
 
 
-@dataclass(frozen=True)
-class HeightReference:
-    """
-    An absolute observation: platform-centre height `z` (m) measured at readings `q` (m).
-
-    `std` is the measurement's standard deviation (m), > 0.
-    """
-
-    q: np.ndarray
-    z: float
-    std: float
-
-    def __post_init__(self):
-        q = np.array(self.q, dtype=float)
-        if q.shape != (3,) or not np.all(np.isfinite(q)):
-            raise ValueError(f'height reference q must be 3 finite readings (m), got {self.q!r}')
-        if not math.isfinite(self.z):
-            raise ValueError(f'height reference z must be finite (m), got {self.z!r}')
-        if not (math.isfinite(self.std) and self.std > 0.0):
-            raise ValueError(f'height reference std must be > 0 m, got {self.std!r}')
-        object.__setattr__(self, 'q', q)
-
-
 @dataclass
 class CalibrationResult:
     """
@@ -198,9 +169,11 @@ class CalibrationResult:
     `chi2` of the weighted residuals, `dof` (rows - free parameters), `chi2_per_dof`,
     `adequacy_p_value` and `adequate` (True / False; None, with NaN figures, when the precision
     is unknown). `reference` says what fixes the absolute height: 'measured points' (height or
-    point references), 'prior' (a tight d0 prior, or the initial height held to
-    `height_prior_std`), 'held' (a d0 fixed at its initial value) or 'none';
-    `reference_note` what that leaves uncertain.
+    point references measuring z), 'prior' (a tight d0 prior), 'held' (a d0 fixed at its
+    initial value, or the initial height held to `height_prior_std`), 'gauge convention' (the
+    extended model's frames by core.gauge, d01 held) or 'none'; `reference_note` what that
+    leaves uncertain, including, when no point reference ties the frame, that absolute
+    accuracy in an external frame needs an external registration (measured platform points).
     """
 
     parameters: KinematicParameters
@@ -345,7 +318,7 @@ class _Problem:
 
     @property
     def rows(self):
-        return self.measured.size + len(self.priors) + len(self.references)
+        return self.measured.size + len(self.priors) + reference_row_count(self.references)
 
 
 def observation_system(k, folds, measured, sigma, priors, references):
@@ -355,8 +328,8 @@ def observation_system(k, folds, measured, sigma, priors, references):
     Rows: the singular readings of `folds` against `measured` (m), weighted by the effective
     std sigma sqrt(1 + |dq*/dq_locked|^2) (errors in variables: the locked readings' noise
     propagates through the fold), `sigma` (m) one value or one per reading; then each prior
-    {name: (value, std)}; then each HeightReference. Shared by calibrate() and
-    planning.predict_accuracy().
+    {name: (value, std)}; then each measured coordinate of the references (core.references).
+    Shared by calibrate() and planning.predict_accuracy().
     """
     k = np.asarray(k, dtype=float)
     scale = sigma * np.sqrt(1.0 + np.sum(folds.dq_dlocked ** 2, axis=1))
@@ -368,30 +341,10 @@ def observation_system(k, folds, measured, sigma, priors, references):
         unit = np.zeros((1, k.size))
         unit[0, index] = 1.0 / std
         jacs.append(unit)
-    for reference in references:
-        z, dz = height_and_gradient(k, reference.q)
-        rows.append(np.array([(z - reference.z) / reference.std]))
-        jacs.append(dz[None, :] / reference.std)
+    residual, jac = reference_rows(k, references)
+    rows.append(residual)
+    jacs.append(jac)
     return np.concatenate(rows), np.vstack(jacs)
-
-
-def height_and_gradient(k, q, step=1e-7):
-    """
-    Return the platform-centre height (m) at readings q and its gradient wrt k (P,).
-
-    Central differences: each costs one FDS (no nested fold solve), accurate to ~1e-9.
-    """
-    k = np.asarray(k, dtype=float)
-
-    def height(vector):
-        return float(forward_kinematics(model_of_vector(vector).parameters(vector),
-                                        q).position[2])
-    gradient = np.empty(k.size)
-    for i in range(k.size):
-        dk = np.zeros(k.size)
-        dk[i] = step
-        gradient[i] = (height(k + dk) - height(k - dk)) / (2.0 * step)
-    return height(k), gradient
 
 
 def _basis(free, hold_height, model):
@@ -402,39 +355,17 @@ def _basis(free, hold_height, model):
     the others (d03 = 3 mean(d0) - d01 - d02), so the mean d0 stays at its initial value.
     The held direction (P,) is the common d0 shift (None when nothing is held).
     """
-    names = [n for n in free if not (hold_height and n == _D0_NAMES[-1])]
+    names = [n for n in free if not (hold_height and n == D0_NAMES[-1])]
     basis = np.zeros((model.size, len(names)))
     for column, name in enumerate(names):
         basis[model.parameter_index(name), column] = 1.0
-        if hold_height and name in _D0_NAMES:
-            basis[model.parameter_index(_D0_NAMES[-1]), column] = -1.0
+        if hold_height and name in D0_NAMES:
+            basis[model.parameter_index(D0_NAMES[-1]), column] = -1.0
     if not hold_height:
         return basis, None
     common = np.zeros(model.size)
-    common[[model.parameter_index(n) for n in _D0_NAMES]] = 1.0
+    common[[model.parameter_index(n) for n in D0_NAMES]] = 1.0
     return basis, common
-
-
-def _reference(fixed, priors, references, height_prior_std):
-    """Return (reference kind, note, hold the common height?) for calibrate()'s inputs."""
-    if references:
-        return ('measured points', f'absolute height set by {len(references)} measured '
-                f'platform point(s), to their stated std', False)
-    homing = [f'{name} ({std:.3g} m)' for name, (_, std) in priors.items()
-              if name in _D0_NAMES and std <= HOMING_PRIOR_STD]
-    if homing:
-        return 'prior', f'absolute height set by the homing prior on {", ".join(homing)}', False
-    held = [name for name in _D0_NAMES if name in fixed]
-    if held:
-        return ('held', f'absolute height held by {", ".join(held)} fixed at the initial '
-                'value, which no measurement established: it is known only as well as the '
-                'initial parameters are', False)
-    if height_prior_std is not None:
-        return ('held', "absolute height known only to the initial parameters' tolerance "
-                f'({height_prior_std * 1e3:.3g} mm): the common d0 is held at its initial '
-                'value and that tolerance is added to the covariance', True)
-    return ('none', 'absolute height not fixed: the common d0 shift is only weakly determined '
-            'by the readings', False)
 
 
 def _reading_sigma(readings, noise_std):
@@ -446,6 +377,16 @@ def _reading_sigma(readings, noise_std):
     if count and all(s is not None for s in stds):
         return np.array(stds, dtype=float), True, 'per-reading std'
     return np.full(count, UNKNOWN_NOISE_SCALE), False, 'unknown'
+
+
+def _checked_references(references):
+    """Return `references` as a list; CalibrationError names an item of another type."""
+    references = list(references)
+    for n, reference in enumerate(references):
+        if not isinstance(reference, (HeightReference, PointReference)):
+            raise CalibrationError(f'references[{n}]: expected a HeightReference or '
+                                   f'PointReference, got {type(reference).__name__}')
+    return references
 
 
 def _validated_priors(priors, model=None):
@@ -474,7 +415,8 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
 
     `readings`: :class:`Reading` objects (or (released, q) pairs / dicts). `initial`: the
     KinematicParameters to start from (e.g. nominal). `fixed`: names held at `initial`.
-    `priors`: {name: (value, std)} (m or rad). `references`: :class:`HeightReference` items.
+    `priors`: {name: (value, std)} (m or rad). `references`: HeightReference / PointReference
+    items (core.references; with the extended model a z coordinate frees d01 of the gauge).
     `noise_std`: reading noise (m); when None and every reading has a `std`, those are the
     precision. Residuals are weighted for the locked readings' noise too (errors in
     variables); with a known precision the covariance is absolute and a chi-square test
@@ -498,14 +440,15 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
         initial = model.embed(initial)
     except ValueError as error:
         raise CalibrationError(str(error)) from None
-    gauge = gauge_held_names(model)
-    if gauge:
-        initial = gauge_representative(initial, reference=initial)
     readings = _as_readings(readings)
     try:
         fixed = _check_names(fixed, 'fixed', model)
     except ValueError as error:
         raise CalibrationError(str(error)) from None
+    references = _checked_references(references)
+    gauge = gauge_held(model, fixed, references)
+    if gauge:
+        initial = gauge_representative(initial, reference=initial)
     priors = _validated_priors(priors, model)
     if noise_std is not None and not (math.isfinite(noise_std) and noise_std > 0.0):
         raise CalibrationError(f'noise_std must be > 0 m or None, got {noise_std!r}')
@@ -513,21 +456,20 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
                                              and height_prior_std > 0.0):
         raise CalibrationError(f'height_prior_std must be > 0 m or None, got '
                                f'{height_prior_std!r}')
-    references = list(references)
     free = tuple(n for n in model.parameter_names if n not in fixed and n not in gauge)
     if not free:
         raise CalibrationError(f'all {model.size} parameters are fixed: nothing to '
                                'calibrate; hold fewer of ' + ' '.join(model.parameter_names))
-    if gauge:
-        reference, note, hold_height = 'gauge convention', GAUGE_NOTE, False
-    else:
-        reference, note, hold_height = _reference(fixed, priors, references, height_prior_std)
+    reference, note, hold_height = absolute_reference(model, fixed, priors, references,
+                                                      height_prior_std)
     basis, held_direction = _basis(free, hold_height, model)
     n_free = basis.shape[1]
-    if len(readings) + len(priors) + len(references) < n_free:
+    reference_rows_count = reference_row_count(references)
+    if len(readings) + len(priors) + reference_rows_count < n_free:
         raise CalibrationError(
-            f'{len(readings)} readings (+{len(priors)} priors, +{len(references)} references) '
-            f'for {n_free} free parameters: need at least {n_free} observations')
+            f'{len(readings)} readings (+{len(priors)} priors, +{reference_rows_count} '
+            f'reference coordinates) for {n_free} free parameters: need at least {n_free} '
+            'observations')
     sigma, precision_known, precision_source = _reading_sigma(readings, noise_std)
     counter = {'iterations': 0, 'costs': []}
 
@@ -850,45 +792,3 @@ def _verdict(solution, problem, kept, rank_deficient, condition, weak, excluded,
                        f'{MAX_EXCLUDED_FRACTION:.0%} of the readings): the readings are '
                        'inconsistent; check them' + aside)
     return True, status + aside
-
-
-def load_references(path):
-    """
-    Load absolute references from YAML; return (priors dict, list of HeightReference).
-
-    Layout (m, rad)::
-
-        priors:                      # e.g. a homing reference for d01
-          d01: {value: 0.102, std: 1.0e-6}
-        heights:                     # platform-centre heights measured at encoder triples
-          - {q: [0.25, 0.26, 0.27], z: 0.392, std: 2.0e-6}
-
-    Raises ValueError naming the file and the malformed entry.
-    """
-    try:
-        with open(path) as stream:
-            data = yaml.safe_load(stream)
-    except OSError as error:
-        raise ValueError(f'cannot read reference file {path}: {error.strerror}') from None
-    except yaml.YAMLError as error:
-        raise ValueError(f'{path}: not valid YAML: {error}') from None
-    data = {} if data is None else data
-    if not isinstance(data, dict) or set(data) - {'priors', 'heights'}:
-        raise ValueError(f'{path}: expected a mapping with keys "priors" and/or "heights"')
-    priors = {}
-    for name, entry in (data.get('priors') or {}).items():
-        try:
-            parameter_index(name)
-            priors[name] = (float(entry['value']), float(entry['std']))
-        except (TypeError, KeyError, ValueError) as error:
-            raise ValueError(f'{path}: priors.{name}: expected {{value, std}} for a known '
-                             f'parameter ({error})') from None
-        if not priors[name][1] > 0.0:
-            raise ValueError(f'{path}: priors.{name}.std must be > 0')
-    heights = []
-    for n, entry in enumerate(data.get('heights') or []):
-        try:
-            heights.append(HeightReference(entry['q'], float(entry['z']), float(entry['std'])))
-        except (TypeError, KeyError, ValueError) as error:
-            raise ValueError(f'{path}: heights[{n}]: expected {{q, z, std}} ({error})') from None
-    return priors, heights

@@ -174,7 +174,7 @@ PARAMETERS = (
                   'd02 d03).', _fixed_names, runtime=True,
                   static_type=Parameter.Type.STRING_ARRAY),
     ParameterSpec('reference_file', '', 'YAML of absolute references (priors: d01 homing; '
-                  'heights: platform heights); empty: none.',
+                  'heights: platform heights; points: platform x, y, z); empty: none.',
                   text(what='a file path (empty: none)'), runtime=True),
     ParameterSpec('model', '12', "Kinematic model fitted: '12' (the 12-parameter model), "
                   "'extended' or 'auto'.", one_of(*MODEL_NAMES), runtime=True),

@@ -24,8 +24,8 @@ names the request field and the accepted values.
 import os
 import tempfile
 
-from prs3_calibration.core.calibration import load_references
 from prs3_calibration.core.kinematics import KinematicsError
+from prs3_calibration.core.references import load_references
 from prs3_calibration.core.singularity import solve_folds
 
 
@@ -66,7 +66,7 @@ def _with_references(settings, loaded, source):
 
 def inline_references(text):
     """
-    Return (priors, heights) of reference YAML given inline; raise ValueError naming the field.
+    Return (priors, references) of reference YAML given inline; raise ValueError naming the field.
 
     The layout is that of a reference file (:func:`load_references`).
     """

@@ -29,9 +29,10 @@ from pathlib import Path
 
 import numpy as np
 from prs3_calibration.core.calibration import calibrate, DEFAULT_HEIGHT_PRIOR_STD
-from prs3_calibration.core.calibration import load_references
 from prs3_calibration.core.extended_model import BRANCH_FIELDS, ExtendedParameters
 from prs3_calibration.core.model import parameter_index, PARAMETER_NAMES
+from prs3_calibration.core.references import describe_references, HeightReference
+from prs3_calibration.core.references import load_references
 
 #: LM iterations (Jacobian evaluations) allowed per calibration.
 DEFAULT_MAX_ITERATIONS = 100
@@ -43,8 +44,9 @@ class SolveSettings:
     How to calibrate: held parameters, absolute references, encoder noise.
 
     `fixed` names parameters held at the initial values; `priors` {name: (value, std)} and
-    `references` (HeightReference items) come from `reference_file`; `noise_std` is the encoder
-    noise (m) or None when unknown (the covariance is then scaled by the fit's chi-square).
+    `references` (HeightReference / PointReference items) come from `reference_file`;
+    `noise_std` is the encoder noise (m) or None when unknown (the covariance is then scaled by
+    the fit's chi-square).
     `height_prior_std` (m, default 1 mm; None: not held) is the tolerance to which the initial
     parameters' common height is held when no absolute reference fixes it.
     """
@@ -71,7 +73,7 @@ class SolveSettings:
                 f'{name} = {value:.9g} +- {std:.3g}' for name, (value, std)
                 in self.priors.items()))
         if self.references:
-            parts.append(f'{len(self.references)} height reference(s)')
+            parts.append(describe_references(self.references))
         if self.reference_file:
             parts.append(f'from {self.reference_file}')
         parts.append('encoder noise: ' + ('unknown (covariance scaled by the fit)'
@@ -210,7 +212,8 @@ def result_metadata(result, settings, dataset=None, initial_source=None, date=No
         'fixed': list(settings.fixed),
         'priors': {name: {'value': value, 'std': std}
                    for name, (value, std) in settings.priors.items()},
-        'height_references': len(settings.references),
+        'height_references': sum(isinstance(r, HeightReference) for r in settings.references),
+        'point_references': sum(not isinstance(r, HeightReference) for r in settings.references),
         'reference_file': settings.reference_file,
         'noise_std': settings.noise_std,
         'message': result.message,
