@@ -28,6 +28,11 @@ nominal robot:
 - 12-parameter model (all 12 free) on the same noisy readings: gauge-aligned RMS, and
   whether its adequacy test (chi-square at the given noise) flags it as not fitting.
 
+Then, per robot, both pose-error figures of core.pose_error for the two noisy calibrations,
+absolute and gauge-aligned: the prediction error at the same readings (centroid x, y, z) and
+the commanded-pose error (IDS of the model, FDS of the truth). Absolute figures are in the
+frame each model states (the extended model's is its gauge convention's, not the truth's).
+
 Speed: batched cold folds against tracing each release (same process), and the time of one
 extended calibration from nominal on the plan's 150 readings.
 
@@ -42,10 +47,10 @@ import time
 import numpy as np
 from prs3_calibration.core.calibration import calibrate, Reading
 from prs3_calibration.core.extended_model import ExtendedParameters
-from prs3_calibration.core.kinematics import assemble, forward_kinematics
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.planning import predict_accuracy
+from prs3_calibration.core.pose_error import pose_error
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.simulation.as_built import as_built
 
@@ -62,31 +67,6 @@ def readings_of(robot, plan, noise_std=0.0, rng=None):
     if noise_std:
         q = q + rng.normal(0.0, noise_std, size=q.shape)
     return [Reading(int(j), t) for j, t in zip(plan.released, q)]
-
-
-def test_readings(robot, count=200, seed=7):
-    """Return `count` encoder triples (m) where `robot` assembles in the working mode."""
-    rng = np.random.default_rng(seed)
-    trial = rng.uniform(0.22, 0.31, size=(4 * count, 3))
-    _, ok = assemble(robot, trial, search=False)
-    return trial[ok][:count]
-
-
-def aligned_error(model, truth, q):
-    """
-    Return (RMS, max) (m) of the joint-centroid error of `model` against `truth` at readings q.
-
-    Both FDS at the same encoder readings; the model's centroids are first moved by the rigid
-    motion that best fits them onto the truth's (Kabsch), which removes the gauge.
-    """
-    a = forward_kinematics(model, q).joints.mean(axis=1)
-    b = forward_kinematics(truth, q).joints.mean(axis=1)
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))])
-    rotation = vt.T @ flip @ u.T
-    error = np.linalg.norm((a - ca) @ rotation.T + cb - b, axis=1)
-    return float(np.sqrt(np.mean(error ** 2))), float(error.max())
 
 
 def robots(count, seed):
@@ -136,20 +116,23 @@ def main(argv=None):
     cases = robots(count, args.seed)
     speed(plan, cases[1][1], nominal, 30 if args.quick else len(plan.released))
     rng = np.random.default_rng(args.seed + 1)
-    rows = {}
+    rows, figures = {}, []
+    poses = 100 if args.quick else 300
     print(f'{"robot":28s} {"ext clean max":>14s} {"ext 1um RMS":>12s} {"ratio":>6s} '
           f'{"12-par RMS":>11s} 12-par adequacy')
     for label, truth in cases:
-        q = test_readings(truth, count=100 if args.quick else 300)
         clean = calibrate(readings_of(truth, plan), nominal, model='extended', noise_std=NOISE)
         noisy_readings = readings_of(truth, plan, NOISE, rng)
         noisy = calibrate(noisy_readings, nominal, model='extended', noise_std=NOISE)
         twelve = calibrate(noisy_readings, nominal, noise_std=NOISE)
-        e_clean = aligned_error(clean.parameters, truth, q)[1]
-        e_noisy = aligned_error(noisy.parameters, truth, q)[0]
-        e_twelve = aligned_error(twelve.parameters, truth, q)[0]
+        e_clean = pose_error(clean.parameters, truth, count=poses).prediction_max_position_aligned
+        noisy_error = pose_error(noisy.parameters, truth, count=poses)
+        twelve_error = pose_error(twelve.parameters, truth, count=poses)
+        e_noisy = noisy_error.prediction_rms_position_aligned
+        e_twelve = twelve_error.prediction_rms_position_aligned
         flagged = twelve.adequate is False
         rows.setdefault(label, []).append((e_clean, e_noisy, e_twelve, flagged))
+        figures.append((label, noisy_error, twelve_error))
         print(f'{label:28s} {e_clean:14.1e} {e_noisy * 1e6:9.2f} um {e_noisy / predicted:6.2f} '
               f'{e_twelve * 1e6:8.2f} um {"inadequate" if flagged else "adequate"} '
               f'(extended: {"adequate" if noisy.adequate else "inadequate"})')
@@ -161,6 +144,22 @@ def main(argv=None):
               f'predicted {statistics.median(noisy) / predicted:.2f}); 12-parameter '
               f'{statistics.median(twelve) * 1e6:.1f} / {max(twelve) * 1e6:.1f} um, flagged '
               f'inadequate {sum(flagged)} of {len(flagged)}')
+    print_pose_figures(figures)
+
+
+def print_pose_figures(figures):
+    """Print both pose-error figures (RMS, um / mrad), absolute and aligned, per calibration."""
+    print('pose error of the 1 um calibrations (RMS; prediction: centroid x, y, z at the same '
+          'readings; commanded: IDS model, FDS truth; abs = frames as stated, aligned = best '
+          'rigid motion):')
+    print(f'  {"robot":28s} {"model":9s} {"pred abs":>10s} {"pred aligned":>13s} '
+          f'{"orient aligned":>15s} {"cmd abs":>10s} {"cmd aligned":>12s}')
+    for label, *errors in figures:
+        for name, e in zip(('extended', '12'), errors):
+            print(f'  {label:28s} {name:9s} {e.prediction_rms_position * 1e6:7.2f} um '
+                  f'{e.prediction_rms_position_aligned * 1e6:10.2f} um '
+                  f'{e.prediction_rms_orientation_aligned * 1e3:10.4f} mrad '
+                  f'{e.rms_position * 1e6:7.2f} um {e.rms_position_aligned * 1e6:9.2f} um')
 
 
 if __name__ == '__main__':

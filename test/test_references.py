@@ -26,10 +26,11 @@ import math
 
 import numpy as np
 from prs3_calibration.core.calibration import calibrate, CalibrationError
+from prs3_calibration.core.extended_model import EXTENDED_MODEL, ExtendedParameters
 from prs3_calibration.core.gauge import gauge_representative
 from prs3_calibration.core.kinematics import forward_kinematics
 from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
-from prs3_calibration.core.planning import paper_plan
+from prs3_calibration.core.planning import paper_plan, predict_accuracy, workspace
 from prs3_calibration.core.references import centre_and_gradient, describe_references
 from prs3_calibration.core.references import EXTERNAL_REGISTRATION_NOTE, HeightReference
 from prs3_calibration.core.references import load_references, PointReference
@@ -182,3 +183,17 @@ def test_z_points_register_the_extended_models_common_height():
     assert 'd01' in result.free and result.reference == 'measured points'
     assert np.max(np.abs(result.parameters.as_vector() - expected.as_vector())) <= 1e-10
     assert EXTERNAL_REGISTRATION_NOTE in result.reference_note
+
+
+def test_z_points_free_d01_in_the_extended_accuracy_prediction():
+    robot = ExtendedParameters.nominal()
+    space = workspace(robot, count=20)
+    index = EXTENDED_MODEL.parameter_index('d01')
+    held = predict_accuracy(PLAN, robot, 1e-6, space=space)
+    registered = predict_accuracy(PLAN, robot, 1e-6, space=space,
+                                  references=points_of(robot, axes='z'))
+    assert held.std_dev[index] == 0.0
+    # Free d01 adds the exact gauge direction of the common height; only the z points
+    # determine it (without them the condition number is ~1e16).
+    assert 0.0 < registered.std_dev[index] < math.inf
+    assert registered.condition_number < 1e7

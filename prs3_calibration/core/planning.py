@@ -32,6 +32,7 @@ from prs3_calibration.core.kinematics import assemble, forward_kinematics, geome
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
 from prs3_calibration.core.models import model_named
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.references import gauge_held
 from prs3_calibration.core.singularity import full_readings, solve_folds
 
 #: Locked encoder levels (m) of the nominal robot's working space (docs/design.md section 6).
@@ -234,9 +235,10 @@ class AccuracyPrediction:
     position_rms_aligned: float = math.nan
 
 
-def _free_indices(fixed, model=TWELVE_PARAMETER_MODEL):
+def _free_indices(fixed, model=TWELVE_PARAMETER_MODEL, references=()):
     """Return the indices of the parameters of `model` neither fixed nor held by its gauge."""
-    fixed_index = {model.parameter_index(n) for n in tuple(fixed) + gauge_held_names(model)}
+    held = gauge_held(model, tuple(fixed), list(references))
+    fixed_index = {model.parameter_index(n) for n in tuple(fixed) + held}
     free = np.array([i for i in range(model.size) if i not in fixed_index], dtype=int)
     if not free.size:
         raise ValueError(f'all {model.size} parameters are fixed: nothing to plan for; hold '
@@ -282,7 +284,7 @@ def predict_accuracy(plan, params, noise_std, fixed=(), priors=None, references=
     is -dFDS/dk dk.
     """
     params = _in_model(params, model)
-    free = _free_indices(fixed, params.model)
+    free = _free_indices(fixed, params.model, references)
     rows = _observation_rows(params, plan, noise_std, priors, references)[:, free]
     information = rows.T @ rows
     norms = np.linalg.norm(rows, axis=0)
@@ -330,7 +332,8 @@ def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, ref
     params = _in_model(params, model)
     gauge = gauge_held_names(params.model)
     fixed = tuple(n for n in fixed if n not in gauge)
-    free = _free_indices(fixed, params.model)   # before the (slow) candidates: fail fast
+    # Before the (slow) candidates: fail fast.
+    free = _free_indices(fixed, params.model, references)
     candidates = candidate_configurations(params) if candidates is None else candidates
     space = workspace(params) if space is None else space
     rows = _observation_rows(params, candidates, noise_std, None, ())[:, free]

@@ -25,10 +25,15 @@ assembles), for parameters of either model on a truth of either model:
   centre is the centroid of the three spherical-joint centres (x, y and z) and the orientation
   that of the joint triangle, both independent of how a model places its platform frame.
 
-Each is given absolute (in the base frame the parameters state) and gauge-aligned: the model's
-base frame first moved by the rigid motion that best fits its predicted platform centres onto
-the truth's (Kabsch). Encoder-only readings cannot see that 6-dof motion (the extended model's
-gauge); the aligned figure removes exactly it, the absolute one shows it.
+Each is given absolute (in the base frame the parameters state) and gauge-aligned, with the
+model's base frame first moved by a best-fitting rigid motion (Kabsch). Encoder-only readings
+cannot see that 6-dof motion (the extended model's gauge); the aligned figures remove exactly
+it, the absolute ones show it. The aligned position of the prediction uses the rigid motion
+that best fits the predicted centroids onto the truth's (the figure planning.predict_accuracy
+predicts as `position_rms_aligned`); the aligned orientations and the aligned commanded pose use
+the rigid motion that best fits all predicted joint centres onto the truth's (the
+registration): the centroids move mostly vertically over the working space and leave the
+rotation about the vertical weakly determined, the joint triangles do not.
 """
 
 from dataclasses import dataclass
@@ -56,11 +61,13 @@ class PoseError:
     Prediction at the same encoder readings, FDS(model, q) against FDS(truth, q), of the
     spherical joints' centroid (full x, y, z) and the joint triangle's orientation:
     `prediction_rms_position`, `prediction_max_position` (m), `prediction_rms_orientation`,
-    `prediction_max_orientation` (rad); `prediction_*_aligned` after the alignment;
+    `prediction_max_orientation` (rad); `prediction_*_aligned` after the alignment (see the
+    module: centroids for the position, joint centres for the orientation);
     `prediction_poses` the readings both models assemble at.
 
-    `alignment_rotation` (3, 3) and `alignment_translation` (3,) m: the rigid motion
-    x_truth = R x_model + t that best fits the model's predicted centroids onto the truth's.
+    `alignment_rotation` (3, 3) and `alignment_translation` (3,) m: the registration, the rigid
+    motion x_truth = R x_model + t that best fits the model's predicted joint centres onto the
+    truth's.
     """
 
     rms_position: float
@@ -150,13 +157,16 @@ def _commanded(model, truth, target, rotation, translation):
     return actual.position - goal_position, angles
 
 
-def _prediction(predicted_joints, true_joints, rotation, translation):
-    """Return (centroid errors (n,) m, triangle rotation angles (n,) rad) after (R, t)."""
-    moved = predicted_joints @ rotation.T + translation
-    position = np.linalg.norm(moved.mean(axis=1) - true_joints.mean(axis=1), axis=1)
-    relative = joint_triangle_frame(moved) @ np.swapaxes(joint_triangle_frame(true_joints),
-                                                         -1, -2)
-    return position, rotation_angle(relative)
+def _centroid_error(predicted_joints, true_joints, rotation, translation):
+    """Return the centroid errors (n,) m of predicted joints (n, 3, 3) moved by (R, t)."""
+    moved = predicted_joints.mean(axis=1) @ rotation.T + translation
+    return np.linalg.norm(moved - true_joints.mean(axis=1), axis=1)
+
+
+def _triangle_angle(predicted_joints, true_joints, rotation):
+    """Return the joint triangles' rotation angles (n,) rad after rotating the prediction."""
+    moved = rotation @ joint_triangle_frame(predicted_joints)
+    return rotation_angle(moved @ np.swapaxes(joint_triangle_frame(true_joints), -1, -2))
 
 
 def pose_error(model, truth, count=300, band=LOCK_BAND, seed=0):
@@ -180,12 +190,13 @@ def pose_error(model, truth, count=300, band=LOCK_BAND, seed=0):
                          'working-space set; at least 3 are needed')
     predicted = forward_kinematics(model, q[both], lam0=model_lam[both])
     true_joints = target.joints[both]
-    rotation, translation = rigid_alignment(predicted.joints.mean(axis=1),
-                                            true_joints.mean(axis=1))
-    predicted_position, predicted_angle = _prediction(predicted.joints, true_joints,
-                                                      np.eye(3), np.zeros(3))
-    aligned_position, aligned_angle = _prediction(predicted.joints, true_joints, rotation,
-                                                  translation)
+    centroid_fit = rigid_alignment(predicted.joints.mean(axis=1), true_joints.mean(axis=1))
+    rotation, translation = rigid_alignment(predicted.joints.reshape(-1, 3),
+                                            true_joints.reshape(-1, 3))
+    predicted_position = _centroid_error(predicted.joints, true_joints, np.eye(3), np.zeros(3))
+    aligned_position = _centroid_error(predicted.joints, true_joints, *centroid_fit)
+    predicted_angle = _triangle_angle(predicted.joints, true_joints, np.eye(3))
+    aligned_angle = _triangle_angle(predicted.joints, true_joints, rotation)
     error, angle = _commanded(model, truth, target, np.eye(3), np.zeros(3))
     if not len(error):
         raise ValueError('no pose of the working-space set is reachable by both models')
