@@ -20,7 +20,7 @@ of 0.3 m coordinates through Newton solves and an SVD (<= 1e-12 m and rad).
 """
 
 import numpy as np
-from prs3_calibration.core.gauge import move_base, rotation_about
+from prs3_calibration.core.gauge import move_base, move_platform, rotation_about
 from prs3_calibration.core.kinematics import assemble, forward_kinematics
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.planning import LOCK_BAND
@@ -47,10 +47,13 @@ def test_truth_against_itself_has_no_error(truth):
     assert np.allclose(report.alignment_rotation, np.eye(3), rtol=0.0, atol=1e-12)
 
 
-def test_rigid_motion_of_the_model_frame_is_removed_by_the_aligned_figures():
+@pytest.mark.parametrize('platform_moved', [False, True], ids=['base', 'base and platform'])
+def test_rigid_motion_of_the_model_frame_is_removed_by_the_aligned_figures(platform_moved):
     rotation = rotation_about([0.3, -0.2, 1.0], 2e-3)
     translation = np.array([1e-3, -2e-3, 5e-4])
     model = move_base(AS_BUILT, rotation, translation)   # the same robot, another base frame
+    if platform_moved:       # and another platform frame: the extended model's full gauge
+        model = move_platform(model, rotation_about([1.0, 0.5, 0.2], 3e-3), [2e-3, 0.0, -1e-3])
     report = pose_error(model, AS_BUILT, count=COUNT)
     for name in ('prediction_rms_position_aligned', 'prediction_max_position_aligned',
                  'prediction_rms_orientation_aligned', 'rms_position_aligned',

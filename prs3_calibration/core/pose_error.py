@@ -20,7 +20,7 @@ assembles), for parameters of either model on a truth of either model:
 
 - commanded: the controller commands q = IDS(model, target) for the true robot's pose at the
   set's readings, the robot reaches FDS(truth, q); error of the platform frame's position and
-  rotation;
+  rotation (aligned: base and platform frames registered, see PoseError);
 - prediction: the model's FDS against the truth's at the same encoder readings; the platform
   centre is the centroid of the three spherical-joint centres (x, y and z) and the orientation
   that of the joint triangle, both independent of how a model places its platform frame.
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from prs3_calibration.core.kinematics import assemble, euler_tilt, forward_kinematics
-from prs3_calibration.core.kinematics import inverse_kinematics_masked
+from prs3_calibration.core.kinematics import inverse_kinematics_masked, platform_pose
 from prs3_calibration.core.planning import LOCK_BAND
 from scipy.spatial.transform import Rotation
 
@@ -55,8 +55,9 @@ class PoseError:
     rotation vector); `*_relative` with the common vertical offset `vertical_offset` (m, mean z
     error) removed; `poses` the poses compared. `*_aligned` (`rms_position_aligned`,
     `max_position_aligned`, `rms_orientation_aligned`, `max_orientation_aligned`,
-    `poses_aligned`): the same with each target first expressed in the model's base frame
-    through the alignment (the registration a user would measure).
+    `poses_aligned`): the same with the frames registered, each target's joints expressed in
+    the model's base frame through the registration below and the model's platform frame
+    placed on them.
 
     Prediction at the same encoder readings, FDS(model, q) against FDS(truth, q), of the
     spherical joints' centroid (full x, y, z) and the joint triangle's orientation:
@@ -134,16 +135,22 @@ def _rms_max(values):
     return float(np.sqrt(np.mean(values ** 2))), float(values.max())
 
 
-def _commanded(model, truth, target, rotation, translation):
+def _commanded(model, truth, target, registration=None):
     """
     Return (position errors (n, 3) m, rotation angles (n,) rad) of commanded poses.
 
-    Each target pose (truth's base frame) is expressed in the model's base frame through
-    x_model = R^T (x_truth - t), the model's IDS gives the command, the truth's FDS the pose
-    reached. Poses either side cannot serve are left out.
+    The model's IDS gives the command for each target pose, the truth's FDS the pose reached;
+    poses either side cannot serve are left out. Without `registration` the target is the
+    truth's platform-frame pose as it stands. With `registration` (R, t) the target joints are
+    expressed in the model's base frame, x_model = R^T (x_truth - t), and the target is the
+    model's own platform frame placed on them: both frames registered, so a model that differs
+    from the truth only by its (unobservable) base and platform frames commands exactly.
     """
-    position = (target.position - translation) @ rotation
-    orientation = np.einsum('ji,njk->nik', rotation, target.rotation)
+    if registration is None:
+        position, orientation = target.position, target.rotation
+    else:
+        rotation, translation = registration
+        position, orientation = platform_pose(model, (target.joints - translation) @ rotation)
     psi, theta = euler_tilt(orientation)
     command, _, reason = inverse_kinematics_masked(model, position[:, 2], psi, theta)
     reached = reason == ''
@@ -197,10 +204,10 @@ def pose_error(model, truth, count=300, band=LOCK_BAND, seed=0):
     aligned_position = _centroid_error(predicted.joints, true_joints, *centroid_fit)
     predicted_angle = _triangle_angle(predicted.joints, true_joints, np.eye(3))
     aligned_angle = _triangle_angle(predicted.joints, true_joints, rotation)
-    error, angle = _commanded(model, truth, target, np.eye(3), np.zeros(3))
+    error, angle = _commanded(model, truth, target)
     if not len(error):
         raise ValueError('no pose of the working-space set is reachable by both models')
-    error_aligned, angle_aligned = _commanded(model, truth, target, rotation, translation)
+    error_aligned, angle_aligned = _commanded(model, truth, target, (rotation, translation))
     offset = float(error[:, 2].mean())
     relative = error - [0.0, 0.0, offset]
     norm = np.linalg.norm(error, axis=1)
