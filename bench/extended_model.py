@@ -153,13 +153,15 @@ def print_pose_figures(figures):
           'readings; commanded: IDS model, FDS truth; abs = frames as stated, aligned = best '
           'rigid motion):')
     print(f'  {"robot":28s} {"model":9s} {"pred abs":>10s} {"pred aligned":>13s} '
-          f'{"orient aligned":>15s} {"cmd abs":>10s} {"cmd aligned":>12s}')
+          f'{"orient aligned":>15s} {"cmd abs":>10s} {"cmd aligned":>12s} '
+          f'{"orient aligned":>15s}')
     for label, *errors in figures:
         for name, e in zip(('extended', '12'), errors):
             print(f'  {label:28s} {name:9s} {e.prediction_rms_position * 1e6:7.2f} um '
                   f'{e.prediction_rms_position_aligned * 1e6:10.2f} um '
                   f'{e.prediction_rms_orientation_aligned * 1e3:10.4f} mrad '
-                  f'{e.rms_position * 1e6:7.2f} um {e.rms_position_aligned * 1e6:9.2f} um')
+                  f'{e.rms_position * 1e6:7.2f} um {e.rms_position_aligned * 1e6:9.2f} um '
+                  f'{e.rms_orientation_aligned * 1e3:10.4f} mrad')
 
 
 if __name__ == '__main__':

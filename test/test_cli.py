@@ -26,6 +26,7 @@ from prs3_calibration.apps.cli import main
 from prs3_calibration.core.calibration import calibrate
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.references import centre_and_gradient
 from prs3_calibration.service.dataset import ReadingDataset
 import pytest
 from ros_harness import spin_until, wait_for_service
@@ -89,6 +90,26 @@ def test_solve_prints_the_result_and_writes_a_loadable_yaml(tmp_path, dataset, c
     saved = KinematicParameters.from_yaml(out)
     assert np.array_equal(saved.as_vector(), direct.parameters.as_vector())
     assert yaml.safe_load(out.read_text())['calibration']['readings_used'] == 48
+
+
+def test_solve_with_point_references_counts_them_and_fixes_the_height(tmp_path, dataset,
+                                                                       capsys):
+    q = [[0.25, 0.26, 0.27], [0.23, 0.29, 0.26], [0.28, 0.24, 0.25]]
+    centre = centre_and_gradient(true_robot(), q)[0]
+    references = tmp_path / 'references.yaml'
+    references.write_text(yaml.safe_dump({
+        'heights': [{'q': q[0], 'z': float(centre[0, 2]), 'std': 1e-6}],
+        'points': [{'q': q[1], 'x': float(centre[1, 0]), 'z': float(centre[1, 2]),
+                    'std': {'x': 2e-6, 'z': 1e-6}},
+                   {'q': q[2], 'y': float(centre[2, 1]), 'std': 2e-6}]}))
+    out = tmp_path / 'calibrated.yaml'
+    assert main(['solve', str(dataset), '--references', str(references), '--noise', '1e-6',
+                 '--out', str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert '1 height and 2 point references' in printed
+    assert 'absolute reference: measured points' in printed
+    saved = yaml.safe_load(out.read_text())['calibration']
+    assert saved['height_references'] == 1 and saved['point_references'] == 2
 
 
 def test_solve_with_fixed_parameters_holds_them(tmp_path, dataset, capsys):

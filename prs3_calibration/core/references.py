@@ -58,9 +58,9 @@ EXTERNAL_REGISTRATION_NOTE = ('absolute accuracy in an external frame needs an e
                               'registration (measured platform points)')
 #: What fixes the frames of an extended-model calibration without a z point reference.
 GAUGE_NOTE = ('extended model: the base and platform frames are those of the gauge convention '
-              '(d01 held at its initial value); absolute accuracy in an external frame needs '
-              'an external registration (measured platform points), which encoder-only '
-              'readings cannot give')
+              '(d01 held at its homing prior, else at its initial value); absolute accuracy '
+              'in an external frame needs an external registration (measured platform '
+              'points), which encoder-only readings cannot give')
 D0_NAMES = ('d01', 'd02', 'd03')
 
 
