@@ -92,8 +92,7 @@ def test_solve_prints_the_result_and_writes_a_loadable_yaml(tmp_path, dataset, c
     assert yaml.safe_load(out.read_text())['calibration']['readings_used'] == 48
 
 
-def test_solve_with_point_references_counts_them_and_fixes_the_height(tmp_path, dataset,
-                                                                       capsys):
+def test_solve_with_point_references_counts_them(tmp_path, dataset, capsys):
     q = [[0.25, 0.26, 0.27], [0.23, 0.29, 0.26], [0.28, 0.24, 0.25]]
     centre = centre_and_gradient(true_robot(), q)[0]
     references = tmp_path / 'references.yaml'
