@@ -17,9 +17,10 @@ Identification of the 12 parameters from singular readings (docs/design.md secti
 
 Levenberg-Marquardt (scipy.optimize.least_squares, MINPACK) on the residuals
 predicted - measured singular reading, with the analytic envelope Jacobian and fold solves
-warm-started from the previous iterate. Optional priors, fixed parameters and absolute references
-(measured platform points, core.references) make the problem observable; the result carries the covariance, condition number and
-the weakest parameter combination so that a user sees how far to trust it.
+warm-started from the previous iterate. Optional priors, fixed parameters and absolute
+references (measured platform points, core.references) make the problem observable; the result
+carries the covariance, condition number and the weakest parameter combination so that a user
+sees how far to trust it.
 """
 
 from dataclasses import dataclass, field
