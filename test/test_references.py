@@ -31,7 +31,8 @@ from prs3_calibration.core.gauge import gauge_representative
 from prs3_calibration.core.kinematics import forward_kinematics
 from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
 from prs3_calibration.core.planning import paper_plan, predict_accuracy, workspace
-from prs3_calibration.core.references import centre_and_gradient, describe_references
+from prs3_calibration.core.references import absolute_reference, centre_and_gradient
+from prs3_calibration.core.references import describe_references, gauge_held
 from prs3_calibration.core.references import EXTERNAL_REGISTRATION_NOTE, HeightReference
 from prs3_calibration.core.references import load_references, PointReference
 from prs3_calibration.service.solve import solve_settings
@@ -197,3 +198,15 @@ def test_z_points_free_d01_in_the_extended_accuracy_prediction():
     # determine it (without them the condition number is ~1e16).
     assert 0.0 < registered.std_dev[index] < math.inf
     assert registered.condition_number < 1e7
+
+
+def test_a_fixed_d01_stays_held_and_the_note_says_the_points_do_not_set_the_height():
+    points = points_of(AS_BUILT, axes='z')
+    assert 'd01' not in gauge_held(EXTENDED_MODEL, (), points)
+    assert 'd01' in gauge_held(EXTENDED_MODEL, ('d01',), points)
+    kind, note, hold = absolute_reference(EXTENDED_MODEL, ('d01',), {}, points, 1e-3)
+    assert kind == 'gauge convention' and not hold
+    assert note.endswith('d01 is fixed, so the 3 point references do not set the common height')
+    kind, note, _ = absolute_reference(EXTENDED_MODEL, (), {}, points_of(AS_BUILT, axes='xy'),
+                                       1e-3)
+    assert kind == 'gauge convention' and note.endswith('the 3 point references do not measure z')

@@ -291,6 +291,9 @@ def absolute_reference(model, fixed, priors, references, height_prior_std):
     frame = ('x, y and orientation of the base frame are those the mechanism defines, as the '
              'points are expressed in it: ' + EXTERNAL_REGISTRATION_NOTE)
     if gauge_held_names(model):
+        if heights and 'd01' in fixed:
+            return 'gauge convention', (GAUGE_NOTE + f'; d01 is fixed, so the {counted} do not '
+                                        'set the common height'), False
         if heights:
             return ('measured points', f'extended model: the common height (d01) set by the z '
                     f'coordinate of {len(heights)} of {counted}, to their stated std, in the '
