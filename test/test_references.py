@@ -27,7 +27,7 @@ import math
 import numpy as np
 from prs3_calibration.core.calibration import calibrate, CalibrationError
 from prs3_calibration.core.extended_model import EXTENDED_MODEL, ExtendedParameters
-from prs3_calibration.core.gauge import gauge_representative
+from prs3_calibration.core.gauge import gauge_representative, move_base, rotation_about
 from prs3_calibration.core.kinematics import forward_kinematics
 from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
 from prs3_calibration.core.planning import paper_plan, predict_accuracy, workspace
@@ -35,6 +35,7 @@ from prs3_calibration.core.references import absolute_reference, centre_and_grad
 from prs3_calibration.core.references import describe_references, gauge_held
 from prs3_calibration.core.references import EXTERNAL_REGISTRATION_NOTE, HeightReference
 from prs3_calibration.core.references import load_references, PointReference
+from prs3_calibration.core.references import register_base_frame
 from prs3_calibration.service.solve import solve_settings
 from prs3_calibration.simulation.as_built import as_built
 import pytest
@@ -210,3 +211,31 @@ def test_a_fixed_d01_stays_held_and_the_note_says_the_points_do_not_set_the_heig
     kind, note, _ = absolute_reference(EXTENDED_MODEL, (), {}, points_of(AS_BUILT, axes='xy'),
                                        1e-3)
     assert kind == 'gauge convention' and note.endswith('the 3 point references do not measure z')
+
+
+def test_points_in_an_external_frame_register_the_base_frame_exactly():
+    q = np.vstack([Q_REFERENCE, [[0.24, 0.24, 0.30]]])
+    rotation = rotation_about([0.2, -1.0, 0.4], 0.3)
+    translation = np.array([1.2, -0.4, 0.05])
+    external = centre_and_gradient(AS_BUILT, q)[0] @ rotation.T + translation
+    points = [PointReference(t, *c, std=s) for t, c, s in zip(q, external, (1e-6, 2e-6, 1e-6,
+                                                                            5e-6))]
+    registration = register_base_frame(AS_BUILT, points)
+    assert np.allclose(registration.rotation, rotation, rtol=0.0, atol=1e-12)
+    assert np.allclose(registration.translation, translation, rtol=0.0, atol=1e-12)
+    assert registration.rms_residual <= 1e-12 and registration.points == 4
+    # The robot in the external frame predicts the measured points.
+    moved = move_base(AS_BUILT, registration.rotation, registration.translation)
+    assert np.max(np.abs(centre_and_gradient(moved, q)[0] - external)) <= 1e-12
+
+
+def test_registration_refuses_partial_too_few_or_collinear_points():
+    full = points_of(AS_BUILT)
+    with pytest.raises(ValueError, match=r'references\[1\] must be a PointReference with all'):
+        register_base_frame(AS_BUILT, [full[0], points_of(AS_BUILT, axes='xy')[1], full[2]])
+    with pytest.raises(ValueError, match='at least 3 measured points not on one line, got 2'):
+        register_base_frame(AS_BUILT, full[:2])
+    line = [PointReference(t, x=0.1 * n, y=0.2 * n, z=0.3, std=1e-6)
+            for n, t in enumerate(Q_REFERENCE)]
+    with pytest.raises(ValueError, match='the measured points lie on one line'):
+        register_base_frame(AS_BUILT, line)

@@ -28,9 +28,9 @@ mechanism (12-parameter: rails through a common point at the origin, rail 1 at a
 extended: the gauge convention of core.gauge, rail points at height 0, origin on rail 1).
 In that frame a z coordinate registers what the readings leave open, the common height (the
 d0 gauge, d01 in the extended model), and x, y add observations of the mechanism. Points
-measured in an external frame (a laser tracker's) need the registration of that frame first;
-without it, absolute accuracy in an external frame is not established, and the result says
-so.
+measured in an external frame (a laser tracker's) need the registration of that frame first
+(:func:`register_base_frame`, from >= 3 such points after the calibration); without it,
+absolute accuracy in an external frame is not established, and the result says so.
 
 Residual rows go through the FDS of the model being fitted, with exact gradients: the implicit
 function theorem on the closure at the assembled pose gives dlam/dk, then a complex step
@@ -47,6 +47,7 @@ from prs3_calibration.core.kinematics import closure_parameter_jacobian, forward
 from prs3_calibration.core.kinematics import loop_terms
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
 from prs3_calibration.core.models import COMPLEX_STEP, cross, model_of_vector
+from scipy.spatial.transform import Rotation
 import yaml
 
 #: Coordinate names of a point reference, in axis order.
@@ -400,3 +401,58 @@ def load_references(path):
                 raise ValueError(f'{path}: {key}[{n}]:{expected} ({error})' if expected
                                  else f'{path}: {key}[{n}]: {error}') from None
     return priors, references
+
+
+@dataclass(frozen=True)
+class BaseRegistration:
+    """
+    The rigid motion from the robot's base frame to an external frame, fitted to points.
+
+    x_external = `rotation` (3, 3) x_base + `translation` (3,) m; `rms_residual` (m) the RMS
+    distance between the registered platform centres and the measured points; `points` how
+    many points were used.
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    rms_residual: float
+    points: int
+
+
+def register_base_frame(params, references, collinear_tolerance=1e-6):
+    """
+    Return the :class:`BaseRegistration` of `params` onto points measured in an external frame.
+
+    `references`: PointReferences with all of x, y, z (m) in the external frame (a tracker's),
+    at least 3 of them not collinear. The model's platform centres at the references' readings
+    are fitted onto them by the rigid motion minimising the weighted squared distances
+    (weights 1 / mean of the point's three variances; Kabsch, scipy's align_vectors). With the
+    extended model, `core.gauge.move_base(params, rotation, translation)` is then the robot in
+    the external frame. Raises ValueError naming the entry that lacks a coordinate, or when the
+    points are too few or collinear (spread across their line below `collinear_tolerance` m).
+    """
+    references = list(references)
+    for n, reference in enumerate(references):
+        axes = [axis for axis, _, _ in getattr(reference, 'components', ())]
+        if not isinstance(reference, PointReference) or sorted(axes) != [0, 1, 2]:
+            raise ValueError(f'registration: references[{n}] must be a PointReference with all '
+                             'of x, y, z (m) measured in the external frame')
+    if len(references) < 3:
+        raise ValueError(f'registration: needs at least 3 measured points not on one line, got '
+                         f'{len(references)}')
+    measured = np.array([[reference.x, reference.y, reference.z] for reference in references])
+    weights = np.array([1.0 / np.mean(np.square(list(r.std.values()))) for r in references])
+    centre = centre_and_gradient(params, np.array([r.q for r in references]))[0]
+    spread = np.linalg.svd(measured - measured.mean(axis=0), compute_uv=False)
+    if spread[1] / math.sqrt(len(references)) < collinear_tolerance:
+        raise ValueError('registration: the measured points lie on one line (spread across it '
+                         f'{spread[1] / math.sqrt(len(references)):.3g} m < '
+                         f'{collinear_tolerance:g} m); measure a point off that line')
+    weight = weights / weights.sum()
+    source_mean, target_mean = weight @ centre, weight @ measured
+    rotation = Rotation.align_vectors(measured - target_mean, centre - source_mean,
+                                      weights=weights)[0].as_matrix()
+    translation = target_mean - rotation @ source_mean
+    residual = np.linalg.norm(centre @ rotation.T + translation - measured, axis=1)
+    return BaseRegistration(rotation, translation, float(np.sqrt(np.mean(residual ** 2))),
+                            len(references))
