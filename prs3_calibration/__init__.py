@@ -23,7 +23,7 @@ rclpy.
 # that a node importing one subpackage (a detector needs no solver) starts in seconds.
 _EXPORTS = {
     'prs3_calibration.core.calibration': (
-        'calibrate', 'CalibrationError', 'CalibrationResult', 'Reading'),
+        'calibrate', 'CalibrationError', 'CalibrationResult'),
     'prs3_calibration.core.references': (
         'HeightReference', 'load_references', 'PointReference'),
     'prs3_calibration.core.kinematics': (
@@ -31,6 +31,7 @@ _EXPORTS = {
         'NoAssemblyError', 'UnreachablePoseError'),
     'prs3_calibration.core.model': ('KinematicParameters', 'PARAMETER_NAMES'),
     'prs3_calibration.core.plan': ('Plan',),
+    'prs3_calibration.core.readings': ('Reading',),
     'prs3_calibration.core.planning': (
         'AccuracyPrediction', 'candidate_configurations', 'grid_plan', 'optimal_plan',
         'paper_plan', 'predict_accuracy'),

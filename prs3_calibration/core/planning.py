@@ -32,8 +32,9 @@ from prs3_calibration.core.kinematics import assemble, forward_kinematics, geome
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
 from prs3_calibration.core.models import model_named
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.readings import full_readings
 from prs3_calibration.core.references import gauge_held
-from prs3_calibration.core.singularity import full_readings, solve_folds
+from prs3_calibration.core.singularity import solve_folds
 
 #: Locked encoder levels (m) of the nominal robot's working space (docs/design.md section 6).
 LOCK_BAND = (0.22, 0.31)
