@@ -169,23 +169,36 @@ def _mixed(truth, plan, bad_count, seed):
     return readings, bad_index, good
 
 
-@pytest.mark.parametrize('bad_count', [6, 8, 12, 24])
-def test_gross_errors_are_set_aside_or_the_calibration_fails(default_plan, bad_count):
-    """The issue's case: noise unknown, 48 good readings and readings of another robot."""
+@pytest.mark.parametrize('bad_count, noise_std', [(6, None), (8, 5e-7), (12, None)])
+def test_gross_errors_are_set_aside_by_name(default_plan, bad_count, noise_std):
+    """
+    48 good readings and up to 20 % of readings of another robot (~5 mm different).
+
+    The robust fit must find exactly the other robot's readings, set them aside by name and
+    reach the fit of the good readings alone; with the precision unknown (the default) and
+    given.
+    """
     truth = true_robot()
     readings, bad, good = _mixed(truth, default_plan, bad_count, seed=bad_count)
+    result = calibrate(readings, NOMINAL, noise_std=noise_std)
+    assert result.success, result.message
+    assert [i for i, _ in result.excluded] == bad
+    assert all(abs(r) > 1e-4 for _, r in result.excluded)
+    assert f'readings {bad} set aside as gross errors' in result.message
+    assert result.readings_used == len(good)
+    clean = calibrate(good, NOMINAL, noise_std=noise_std)
+    # Same kept readings, same minimum: equal to the LM's convergence (a fraction of the std).
+    difference = np.abs(result.parameters.as_vector() - clean.parameters.as_vector())
+    assert np.all(difference <= 1e-3 * clean.std_dev + 1e-12), difference / clean.std_dev
+    assert result.rms_residual < 2e-6
+
+
+def test_readings_of_another_robot_beyond_the_set_aside_limit_fail(default_plan):
+    """24 of 72 readings (a third) from another robot: more than may be set aside."""
+    readings, _, _ = _mixed(true_robot(), default_plan, 24, seed=24)
     result = calibrate(readings, NOMINAL)
-    if result.success:
-        assert [i for i, _ in result.excluded] == bad
-        assert all(abs(r) > 1e-4 for _, r in result.excluded)
-        assert f'readings {bad} set aside as gross errors' in result.message
-        clean = calibrate(good, NOMINAL)
-        # Same kept readings, same minimum: equal to the LM's convergence.
-        assert np.max(np.abs(result.parameters.as_vector()
-                             - clean.parameters.as_vector())) < 1e-9
-        assert result.rms_residual < 2e-6
-    else:
-        assert 'gross errors' in result.message or 'exceeds' in result.message, result.message
+    assert not result.success and result.excluded == []
+    assert f'exceeds {RESIDUAL_CEILING * 1e6:g} um' in result.message, result.message
 
 
 def test_holding_eleven_parameters_at_nominal_is_not_a_success(default_plan):

@@ -552,7 +552,8 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
         raise CalibrationError(_unproducible(readings, initial, error)) from None
     solution = _least_squares(problem, x0, max_iterations)
     screen = _Screen(problem, solution, precision_known)
-    if screen.suspects.size and not screen.rank_deficient:
+    if not screen.rank_deficient and (screen.suspects.size
+                                      or not _consistent(problem, solution, precision_known)):
         kept, problem, solution = _set_aside_gross_errors(
             problem, solution, kept, problem_of, precision_known, max_iterations,
             len(readings))
@@ -620,69 +621,131 @@ def robust_scale(weighted_residuals, precision_known):
 
 
 def _set_aside_gross_errors(problem, solution, kept, problem_of, precision_known,
-                            max_iterations, total, rounds=3):
+                            max_iterations, total):
     """
     Return (kept indices, problem, solution) after setting aside readings with gross errors.
 
-    A robust pass (graduated Cauchy-reweighted fits, :func:`_robust_fit`) finds the fit
-    the bulk of the readings agree on; readings beyond OUTLIER_SIGMA robust sigma there are
-    set aside (with the precision unknown, only those also beyond RESIDUAL_CEILING) and a plain
-    LM refits the others, repeated while new ones appear. Setting aside more than
+    A robust pass (a least-trimmed-squares fit, :func:`_trimmed_fit`) finds a fit the bulk
+    of the readings agree on, from the fit of all and from the initial parameters;
+    :func:`_settle` then sets aside the readings that fit does not
+    reproduce. As several subsets can be consistent on a plan with few distinct
+    configurations, the readings set aside are offered back one by one, the best reproduced
+    first: one the others stay consistent with rejoins them (the most readings kept wins).
+    The set-aside stands only if the readings kept are consistent (:func:`_consistent`): a
+    misfit that setting readings aside does not remove is the model's (or the readings' as a
+    whole), and is reported as such on the fit of all. Setting aside more than
     MAX_EXCLUDED_FRACTION of the readings is refused: the fit on all is returned.
     """
     limit = int(math.floor(MAX_EXCLUDED_FRACTION * total))
+    whole, start = problem, (kept, problem, solution)
+    try:
+        starts = (solution.x, np.zeros_like(solution.x))
+        x = _trimmed_fit(whole, starts, kept, problem_of, total - limit, max_iterations)
+        fit = _settle(whole, x, kept, problem_of, precision_known, max_iterations, limit)
+        if fit is None or not _consistent(fit[1], fit[2], precision_known):
+            return start
+        for _ in range(limit):
+            kept, problem, solution = fit
+            if kept.size == total:
+                break
+            aside = np.setdiff1d(start[0], kept)
+            residual = np.abs(whole.evaluate(solution.x)[0][:total])
+            for reading in aside[np.argsort(residual[aside], kind='stable')]:
+                trial = problem_of(np.union1d(kept, [reading]), whole)
+                trial_solution = _least_squares(trial, solution.x, max_iterations)
+                if _consistent(trial, trial_solution, precision_known):
+                    fit = _settle(whole, trial_solution.x, trial.kept, problem_of,
+                                  precision_known, max_iterations, limit)
+                    break
+            if fit is None or fit[0].size <= kept.size or not _consistent(
+                    fit[1], fit[2], precision_known):
+                fit = kept, problem, solution
+                break
+    except (KinematicsError, ValueError):
+        return start           # the robust fit left the valid range
+    kept, problem, solution = fit
+    return (kept, problem, solution) if kept.size < total else start
+
+
+def _settle(whole, x, kept, problem_of, precision_known, max_iterations, limit, rounds=5):
+    """
+    Return (kept, problem, solution) once the readings a fit reproduces no longer change.
+
+    From parameters x, every reading of `whole` beyond OUTLIER_SIGMA robust sigma at the
+    current fit is set aside (with the precision unknown, only those also beyond
+    RESIDUAL_CEILING) and the others, including any set aside before that the fit now
+    reproduces, are refitted by a plain LM. None when more than `limit` would be set aside.
+    """
+    total = whole.measured.size
+    problem, solution = None, None
     for _ in range(rounds):
-        try:
-            x = _robust_fit(problem, solution.x, precision_known, max_iterations)
-            residual = problem.evaluate(x)[0][:problem.measured.size]
-        except (KinematicsError, ValueError):
-            return kept, problem, solution     # the robust fit left the valid range
-        scale = robust_scale(residual, precision_known)
-        gross = np.abs(residual) > OUTLIER_SIGMA * scale
+        residual = whole.evaluate(x)[0][:total]
+        gross = np.abs(residual) > OUTLIER_SIGMA * robust_scale(residual, precision_known)
         if not precision_known:
             # With no stated precision, a gross error is one no encoder reading error explains:
             # tens of micrometres off is a misfit of the model (a wrongly held parameter, a
             # robot the model cannot represent), which setting readings aside would hide.
-            gross &= np.abs(problem.folds.q_star - problem.measured) > RESIDUAL_CEILING
-        bad = np.flatnonzero(gross)
-        if bad.size == 0 or total - kept.size + bad.size > limit:
-            return kept, problem, solution
-        kept = np.delete(kept, bad)
-        problem = problem_of(kept, problem)
-        solution = _least_squares(problem, x, max_iterations)
-        if not _Screen(problem, solution, precision_known).suspects.size:
+            gross &= np.abs(whole.folds.q_star - whole.measured) > RESIDUAL_CEILING
+        if np.count_nonzero(gross) > limit:
+            return None
+        chosen = whole.kept[~gross]
+        if solution is not None and np.array_equal(chosen, kept):
             break
+        kept = chosen
+        problem = problem_of(kept, whole)
+        solution = _least_squares(problem, x, max_iterations)
+        x = solution.x
     return kept, problem, solution
 
 
-def _robust_fit(problem, x, precision_known, max_iterations, shrink=0.25, steps=12):
+def _consistent(problem, solution, precision_known):
     """
-    Return the fit the bulk of the readings agree on, by graduated reweighted LM fits.
+    Return whether a fit reproduces its readings as well as they can be reproduced.
 
-    Iteratively reweighted least squares with the Cauchy loss: each reading's std is scaled
-    by sqrt(1 + (r / s)^2) at the current residual r (weighted units), then a plain LM refits.
-    The loss scale s starts at the robust scale of the residuals at x and shrinks by `shrink`
-    per step, never below the robust scale of the current residuals (:func:`robust_scale`),
-    until it reaches it; each fit starts from the last: the
-    readings that agree take over from those with gross errors step by step. The problem's
-    weights are restored before returning.
+    With the precision known: the chi-square adequacy test passes; unknown: the RMS
+    residual is within RESIDUAL_CEILING.
     """
-    sigma = problem.sigma.copy()
-    f_scale = math.inf
-    try:
-        for _ in range(steps):
-            problem.sigma, problem.cache = sigma, {}
-            residual = problem.evaluate(x)[0][:problem.measured.size]
-            bulk = robust_scale(residual, precision_known)
-            if f_scale <= bulk:
-                break          # the loss scale has reached the bulk's own scale
-            f_scale = max(shrink * f_scale, bulk) if math.isfinite(f_scale) else bulk
-            problem.sigma = sigma * np.sqrt(1.0 + (residual / f_scale) ** 2)
-            problem.cache = {}
-            x = _least_squares(problem, x, max_iterations).x
-    finally:
-        problem.sigma, problem.cache = sigma, {}
-    return x
+    residual = problem.evaluate(solution.x)[0]
+    if precision_known:
+        return bool(_adequacy(residual, problem.basis.shape[1], True)[4])
+    differences = problem.folds.q_star - problem.measured
+    return bool(np.sqrt(np.mean(differences ** 2)) <= RESIDUAL_CEILING)
+
+
+def _trimmed_fit(problem, starts, kept, problem_of, keep_count, max_iterations, steps=10):
+    """
+    Return the least-trimmed-squares fit of `problem`'s readings, by concentration steps.
+
+    From each start (fit coordinates), each step refits (plain LM, from the last fit) the
+    `keep_count` readings with the smallest residuals at the current parameters, until that
+    subset no longer changes: the trimmed sum of squares never increases (Rousseeuw and Van
+    Driessen's C-step), so readings with gross errors, having the largest residuals, drop out
+    of the fit step by step. C-steps find a local minimum: the fit of all readings can be a
+    compromise far from the bulk's, so several starts are tried (the fit of all and the
+    initial parameters) and the smallest trimmed sum of squares wins.
+    """
+    count = problem.measured.size
+    keep_count = min(keep_count, count)
+    best, best_cost = None, math.inf
+    for x in starts:
+        try:
+            residual = problem.evaluate(x)[0][:count]
+            subset = None
+            for _ in range(steps):
+                chosen = np.sort(np.argsort(np.abs(residual), kind='stable')[:keep_count])
+                if subset is not None and np.array_equal(chosen, subset):
+                    break
+                subset = chosen
+                x = _least_squares(problem_of(kept[subset], problem), x, max_iterations).x
+                residual = problem.evaluate(x)[0][:count]
+        except (KinematicsError, ValueError):
+            continue           # this start left the valid range
+        cost = float(np.sum(np.sort(residual ** 2)[:keep_count]))
+        if cost < best_cost:
+            best, best_cost = x, cost
+    if best is None:
+        raise ValueError('no start of the trimmed fit stayed in the valid range')
+    return best
 
 
 def _unproducible(readings, params, error):
