@@ -71,6 +71,14 @@ GAUGE_NOTE = ('extended model: the base and platform frames are those of the gau
               '(d01 held at its initial value); absolute accuracy in an external frame needs '
               'an external registration (measured platform points), which encoder-only '
               'readings cannot give')
+#: Scales (m, rad) of the fit coordinates in the LM trust region: the tolerance to which
+#: initial parameters are typically known.
+STEP_SCALE = (1e-3, math.radians(0.1))
+#: An LM fit ends when its last step is below this fraction of the parameters' std.
+STEP_FRACTION = 1e-3
+#: MINPACK xtol: a trust radius of 1e-10 STEP_SCALE (1e-13 m), far below any std, is met
+#: only where rounding stops the cost from decreasing (noise-free readings).
+FLOOR_XTOL = 1e-10
 _D0_NAMES = ('d01', 'd02', 'd03')
 
 
@@ -583,9 +591,24 @@ class _Context:
 
 
 def _least_squares(problem, x0, max_iterations):
-    """Run one Levenberg-Marquardt fit of `problem` from x0."""
-    return least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale='jac',
-                         ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=2 * max_iterations)
+    """
+    Run one Levenberg-Marquardt fit of `problem` from x0.
+
+    Fit coordinates are scaled by STEP_SCALE, so the first trust region (100 scale units)
+    lets Gauss-Newton take the few-millimetre steps from nominal at once. The fit ends when
+    the last step, in the metric of the information matrix, is below STEP_FRACTION of the
+    parameters' standard deviation: MINPACK stops when the predicted relative cost reduction
+    |J p|^2 / |r|^2 <= ftol, and |r|^2 = chi2 ~ dof at the minimum, so ftol =
+    STEP_FRACTION^2 / dof bounds |J p| by STEP_FRACTION sqrt(chi2 / dof) (the std unit, also
+    when the precision is estimated from the fit). xtol only ends fits at the rounding floor.
+    """
+    names = problem.model.parameter_names
+    scale = np.array([STEP_SCALE[1] if names[i] in problem.model.angle_names else STEP_SCALE[0]
+                      for i in np.argmax(problem.basis, axis=0)])
+    dof = max(problem.rows - problem.basis.shape[1], 1)
+    return least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale=scale,
+                         ftol=max(STEP_FRACTION ** 2 / dof, 1e-15), xtol=FLOOR_XTOL, gtol=1e-15,
+                         max_nfev=2 * max_iterations)
 
 
 class _Screen:
