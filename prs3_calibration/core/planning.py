@@ -75,16 +75,25 @@ def _margins_ok(params, lam):
 def _feasible(params, released, q_locked, variations, seed):
     """Return a mask of releases feasible for `params` and all its perturbations."""
     starts = full_readings(released, q_locked, q_locked.mean(axis=1))
-    start_lam, assembled = assemble(params, starts)
+    # The starts are near-level (eq. 9 is exact for a level platform): one Newton from eq. 9
+    # decides, with no multi-start search, which is costly exactly where nothing assembles.
+    start_lam, assembled = assemble(params, starts, search=False)
     index = np.flatnonzero(assembled & _margins_ok(params, start_lam))
     folds = solve_folds(params, released[index], q_locked[index], allow_invalid=True)
     keep = folds.valid & _margins_ok(params, folds.lam)
     index, folds = index[keep], _subset(folds, keep)
     for robot in _perturbations(params, variations, seed):
-        warm = solve_folds(robot, released[index], q_locked[index], allow_invalid=True,
-                           warm=folds)
         lam, assembled = assemble(robot, starts[index], lam0=start_lam[index],
                                   search=False)
+        # Warm solves from the unperturbed folds; only those that fail and still start in
+        # the working mode are traced (the others are dropped whatever their fold).
+        warm = solve_folds(robot, released[index], q_locked[index], allow_invalid=True,
+                           warm=folds, trace_failed=False)
+        retry = np.flatnonzero(~warm.valid & assembled)
+        if retry.size:
+            traced = solve_folds(robot, released[index[retry]], q_locked[index[retry]],
+                                 allow_invalid=True)
+            warm = _replaced(warm, retry, traced)
         keep = (warm.valid & _margins_ok(robot, warm.lam) & assembled
                 & _margins_ok(robot, lam))
         index, folds = index[keep], _subset(folds, keep)
@@ -95,6 +104,16 @@ def _feasible(params, released, q_locked, variations, seed):
 
 def _subset(folds, mask):
     return type(folds)(*(getattr(folds, name)[mask] for name in folds.__dataclass_fields__))
+
+
+def _replaced(folds, rows, other):
+    """Return `folds` with entries `rows` taken from `other` (Folds of those rows)."""
+    fields = {}
+    for name in folds.__dataclass_fields__:
+        values = getattr(folds, name).copy()
+        values[rows] = getattr(other, name)
+        fields[name] = values
+    return type(folds)(**fields)
 
 
 def candidate_configurations(params, band=CANDIDATE_BAND, step=CANDIDATE_STEP, variations=8,

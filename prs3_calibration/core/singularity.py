@@ -335,7 +335,7 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
 
 
 def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid=False,
-                seed_neighbours=True):
+                seed_neighbours=True, trace_failed=True):
     """
     Solve the singular readings of a batch of releases, with derivatives.
 
@@ -348,7 +348,9 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
     `allow_invalid`, which marks such releases in `.valid` instead (their values are
     meaningless). Cold releases are solved in batches (`seed_neighbours`): a few are traced,
     the others seeded from the nearest solved release of the same joint in locked-level space
-    (see :func:`_cold_folds`); without it every cold release is traced.
+    (see :func:`_cold_folds`); without it every cold release is traced. With `warm` and
+    `trace_failed` False, releases whose warm solve fails are not traced but marked invalid
+    (needs `allow_invalid`): the folds that follow the parameter change continuously.
     """
     released, q_locked = _check_release(released, q_locked)
     n = released.size
@@ -369,8 +371,13 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
         start_w, start_ok = assemble(params, start_triples, lam0=warm.start_lam, search=False)
         ok &= start_ok & (np.max(np.abs(start_w - warm.start_lam), axis=1) < WARM_START_MAX_MOVE)
         lam[ok], q_rel[ok], start_lam[ok], cold = lam_w[ok], q_w[ok], start_w[ok], ~ok
-    _cold_folds(params, released, q_locked, starts, start_triples, np.flatnonzero(cold), lam,
-                q_rel, start_lam, allow_invalid, seed_neighbours)
+    if warm is not None and not trace_failed:
+        if not allow_invalid:
+            raise ValueError('trace_failed=False marks failed warm solves invalid: it needs '
+                             'allow_invalid=True')
+    else:
+        _cold_folds(params, released, q_locked, starts, start_triples, np.flatnonzero(cold),
+                    lam, q_rel, start_lam, allow_invalid, seed_neighbours)
     return _finish(params, released, q_locked, lam, q_rel, cold, starts, start_lam,
                    allow_invalid)
 
