@@ -92,8 +92,13 @@ def _adjugate(m):
     return np.stack([_cross(c1, c2), _cross(c2, c0), _cross(c0, c1)], axis=-2)
 
 
-def _fold_system(terms, released):
-    """Return F (N, 4) = [f, det J] and dF/d(lam, q_released) (N, 4, 4)."""
+def _fold_system(terms, released, locked_columns=False):
+    """
+    Return F (N, 4) = [f, det J] and dF/d(lam, q_released) (N, 4, 4).
+
+    With `locked_columns`, also dF/d(locked readings) (N, 4, 2) (locked joints in increasing
+    order), the right-hand side of the fold's sensitivity to the locked readings.
+    """
     rows = np.arange(released.size)
     jac = terms.jac_lam
     adj = _adjugate(jac)
@@ -108,7 +113,14 @@ def _fold_system(terms, released):
     system[:, 3, :3] = ddet_dlam
     system[:, 3, 3] = ddet_dq[rows, released]
     value = np.concatenate([terms.f, np.linalg.det(jac)[:, None]], axis=1)
-    return value, system
+    if not locked_columns:
+        return value, system
+    locked = np.array(LOCKED_JOINTS)[released]
+    columns = np.empty((released.size, 4, 2))
+    for c in range(2):
+        columns[:, :3, c] = terms.jac_q[rows, :, locked[:, c]]
+        columns[:, 3, c] = ddet_dq[rows, locked[:, c]]
+    return value, system, columns
 
 
 def _null_vectors(jac):
@@ -156,14 +168,20 @@ class Folds:
         return full_readings(self.released, self.q_locked, self.q_star)
 
 
-def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12):
-    """Newton on the fold system, batched; return (lam, q_released, converged mask)."""
+def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12, sensitivity=False):
+    """
+    Newton on the fold system, batched; return (lam, q_released, converged mask).
+
+    With `sensitivity`, also d(lam, q_released)/d(locked readings) (N, 4, 2) from the last
+    Newton system (at the fold to within the last step): a first-order predictor of the
+    fold at nearby locked readings.
+    """
     geom = geometry(params)
     lam, q_rel = lam.copy(), q_rel.copy()
     done = np.zeros(released.size, dtype=bool)
     for _ in range(max_iter):
         terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
-        value, system = _fold_system(terms, released)
+        value, system, *columns = _fold_system(terms, released, sensitivity)
         with np.errstate(all='ignore'):
             try:
                 step = np.linalg.solve(system, -value[..., None])[..., 0]
@@ -177,7 +195,15 @@ def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12):
         done |= np.max(np.abs(step), axis=1) < 1e-14
         if np.all(done | np.isnan(q_rel)):
             break
-    return lam, q_rel, done
+    if not sensitivity:
+        return lam, q_rel, done
+    with np.errstate(all='ignore'):
+        try:
+            slope = -np.linalg.solve(system, columns[0])
+        except np.linalg.LinAlgError:
+            slope = np.zeros((released.size, 4, 2))
+    slope[~np.all(np.isfinite(slope), axis=(1, 2))] = 0.0
+    return lam, q_rel, done, slope
 
 
 def _finish(params, released, q_locked, lam, q_rel, cold, start, start_lam, allow_invalid=False,
@@ -412,23 +438,30 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         for i in todo:
             trace(i)
         return
-    walkers, origins = [], []
+    walkers, origins = [], {}
     for joint in range(3):
         rows = todo[released[todo] == joint]
         if rows.size == 0:
             continue
-        order = np.argsort(np.linalg.norm(q_locked[rows] - q_locked[rows].mean(axis=0), axis=1))
-        anchor = next((int(rows[n]) for n in order if trace(rows[n])), None)
-        if anchor is None:
-            continue
-        others = rows[rows != anchor]
-        walkers.append(others)
-        origins.append(np.full(others.size, anchor))
-    if not walkers:
+        origin = _image_origin(params, joint, origins)
+        if origin is None:
+            order = np.argsort(np.linalg.norm(q_locked[rows] - q_locked[rows].mean(axis=0),
+                                              axis=1))
+            anchor = next((int(rows[n]) for n in order if trace(rows[n])), None)
+            if anchor is None:
+                continue
+            origin = (q_locked[anchor], starts[anchor], lam[anchor], q_rel[anchor],
+                      start_lam[anchor])
+            rows = rows[rows != anchor]
+        origins[joint] = origin
+        walkers.append(rows)
+    rows = np.concatenate(walkers) if walkers else np.zeros(0, dtype=int)
+    if rows.size == 0:
         return
-    rows, origin = np.concatenate(walkers), np.concatenate(origins)
-    locked, start = q_locked[origin].copy(), starts[origin].copy()
-    lam_w, q_w, start_w = lam[origin].copy(), q_rel[origin].copy(), start_lam[origin].copy()
+    locked, start, lam_w, q_w, start_w = (
+        np.array([origins[j][f] for j in released[rows]], dtype=float) for f in range(5))
+    # First-order predictor of each walker's fold (Newton then starts within O(step^2)).
+    slope_w = _fold_newton(params, released[rows], locked, lam_w, q_w, sensitivity=True)[3]
     walking = np.ones(rows.size, dtype=bool)
     arrived = np.zeros(rows.size, dtype=bool)
     while np.any(walking):
@@ -438,7 +471,10 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         fraction = np.minimum(1.0, NEIGHBOUR_RADIUS / np.maximum(distance, 1e-300))
         next_locked = locked[n] + fraction[:, None] * gap
         next_start = start[n] + fraction * (starts[rows[n]] - start[n])
-        lam_n, q_n, ok = _fold_newton(params, released[rows[n]], next_locked, lam_w[n], q_w[n])
+        predicted = np.einsum('nij,nj->ni', slope_w[n], next_locked - locked[n])
+        lam_n, q_n, ok, slope_n = _fold_newton(
+            params, released[rows[n]], next_locked, lam_w[n] + predicted[:, :3],
+            q_w[n] + predicted[:, 3], sensitivity=True)
         ok &= np.max(np.abs(lam_n - lam_w[n]), axis=1) < WARM_START_MAX_MOVE
         ok &= np.all((lam_n > 0.0) & (lam_n < upper), axis=1)
         triples = full_readings(released[rows[n]], next_locked, next_start)
@@ -447,6 +483,7 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         step = n[ok]
         locked[step], start[step] = next_locked[ok], next_start[ok]
         lam_w[step], q_w[step], start_w[step] = lam_n[ok], q_n[ok], start_n[ok]
+        slope_w[step] = slope_n[ok]
         done = step[fraction[ok] >= 1.0]
         arrived[done] = True
         walking[done] = False
@@ -455,6 +492,38 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
     start_lam[rows[arrived]] = start_w[arrived]
     for i in rows[~arrived]:
         trace(i)
+
+
+def _image_origin(params, joint, origins):
+    """
+    Return a solved release of `joint` from another joint's, by the robot's 3-fold symmetry.
+
+    For a symmetric robot, relabelling the branches m -> m + s (s = joint - source mod 3) maps
+    a fold of the source joint's release onto a fold of `joint`'s; for a robot near symmetry
+    that image seeds fold Newton like a warm start after a parameter change, under the same
+    checks. Returns (locked (2,), start, lam (3,), q, start_lam (3,)) or None (no source, or
+    the checks fail: the caller traces).
+    """
+    if not origins:
+        return None
+    source, (locked, start, lam, q, start_lam) = next(iter(origins.items()))
+    shift = (joint - source) % 3
+    one = np.array([source])
+    readings = np.roll(full_readings(one, locked[None, :], q)[0], shift)
+    start_triple = np.roll(full_readings(one, locked[None, :], start)[0], shift)
+    image_locked = readings[list(LOCKED_JOINTS[joint])]
+    seed_lam, seed_start_lam = np.roll(lam, shift), np.roll(start_lam, shift)
+    lam_n, q_n, ok = _fold_newton(params, np.array([joint]), image_locked[None, :],
+                                  seed_lam[None, :], readings[joint:joint + 1])
+    start_n, start_ok = assemble(params, start_triple[None, :], lam0=seed_start_lam[None, :],
+                                 search=False)
+    upper = geometry(params).lam_upper
+    ok = (ok[0] and start_ok[0] and np.all((lam_n[0] > 0.0) & (lam_n[0] < upper))
+          and np.max(np.abs(lam_n[0] - seed_lam)) < WARM_START_MAX_MOVE
+          and np.max(np.abs(start_n[0] - seed_start_lam)) < WARM_START_MAX_MOVE)
+    if not ok:
+        return None
+    return image_locked, start_triple[joint], lam_n[0], q_n[0], start_n[0]
 
 
 def _cold_fold(params, released, q_locked, start):
