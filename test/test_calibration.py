@@ -265,3 +265,23 @@ def test_plan_yaml_round_trip_and_errors(tmp_path):
         path.write_text(text)
         with pytest.raises(ValueError, match=message):
             Plan.from_yaml(path)
+
+
+def test_the_stopping_rule_leaves_the_fit_within_a_fraction_of_its_std(monkeypatch):
+    """LM stops at steps below STEP_FRACTION std: a fit run to the rounding floor agrees."""
+    import prs3_calibration.core.calibration as calibration_module
+    true = perturbed(NOMINAL)
+    candidates = candidate_configurations(NOMINAL, step=0.015)
+    plan = grid_plan(candidates, 48)
+    readings = readings_of(true, plan, 1e-6, np.random.default_rng(16))
+    initial = NOMINAL.replace(d01=true.d0[0])
+    quick = calibrate(readings, initial, fixed=['d01'], noise_std=1e-6)
+    bound = calibration_module.STEP_FRACTION
+    monkeypatch.setattr(calibration_module, 'STEP_FRACTION', 1e-7)
+    monkeypatch.setattr(calibration_module, 'FLOOR_XTOL', 1e-15)
+    tight = calibrate(readings, initial, fixed=['d01'], noise_std=1e-6)
+    assert quick.success and tight.success
+    free = [PARAMETER_NAMES.index(n) for n in quick.free]
+    difference = np.abs(quick.parameters.as_vector() - tight.parameters.as_vector())[free]
+    assert np.all(difference <= bound * tight.std_dev[free]), difference / tight.std_dev[free]
+    assert quick.iterations < tight.iterations

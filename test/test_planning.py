@@ -152,3 +152,38 @@ def test_plans_use_priors_and_height_references():
         with_reference = predict_accuracy(plan, NOMINAL, NOISE, space=space, **extra)
         assert len(plan) == 24
         assert with_reference.position_rms < none / 10, (extra, with_reference, none)
+
+
+def test_candidate_search_keeps_the_exhaustive_searchs_candidates():
+    """The fast candidate search keeps exactly what a multi-start, trace-everything one keeps."""
+    from prs3_calibration.core.kinematics import assemble, geometry
+    from prs3_calibration.core.planning import _perturbations, ANGLE_MARGIN
+    from prs3_calibration.core.singularity import full_readings
+    step, variations = 0.02, 3
+    fast = candidate_configurations(NOMINAL, step=step, variations=variations)
+
+    def margins_ok(params, lam):
+        return np.all((lam > ANGLE_MARGIN)
+                      & (lam < geometry(params).lam_upper - ANGLE_MARGIN), axis=-1)
+
+    levels = np.round(np.arange(0.20, 0.34 + 1e-9, step), 9)
+    pairs = np.array([(a, b) for a in levels for b in levels])
+    released, q_locked = np.repeat(np.arange(3), len(pairs)), np.tile(pairs, (3, 1))
+    starts = full_readings(released, q_locked, q_locked.mean(axis=1))
+    start_lam, ok = assemble(NOMINAL, starts)            # multi-start search where Newton misses
+    keep = np.flatnonzero(ok & margins_ok(NOMINAL, start_lam))
+    folds = solve_folds(NOMINAL, released[keep], q_locked[keep], allow_invalid=True)
+    for robot in [None] + _perturbations(NOMINAL, variations, 0):
+        if robot is not None:     # every failed warm solve traced afresh
+            perturbed_folds = solve_folds(robot, released[keep], q_locked[keep],
+                                          allow_invalid=True, warm=folds)
+            lam, assembled = assemble(robot, starts[keep], lam0=start_lam[keep], search=False)
+            good = (perturbed_folds.valid & margins_ok(robot, perturbed_folds.lam) & assembled
+                    & margins_ok(robot, lam))
+        else:
+            good = folds.valid & margins_ok(NOMINAL, folds.lam)
+        keep = keep[good]
+        folds = type(folds)(*(getattr(folds, name)[good] for name in folds.__dataclass_fields__))
+    assert len(fast) > 50
+    assert np.array_equal(fast.released, released[keep])
+    assert np.array_equal(fast.q_locked, q_locked[keep])
