@@ -25,8 +25,8 @@ free parameters), and (b) a plain scipy least_squares(method='trf') with the ana
 Jacobian and no diagnostics, run here on the same readings; the share of calibrate() spent in
 diagnostics (screening, covariance, adequacy: _Screen, _set_aside_gross_errors, _summarise);
 and the growth of the CPU time per doubling of N. Targets: 48 readings <= 50 ms, 1000 <= 0.5 s,
-growth <= 2x per doubling, diagnostics <= 20 %. Without ``--quick`` also the optimal 48-release
-plan (``prs3-calib plan --count 48``: candidates, working space, selection), target <= 5 s.
+growth <= 2x per doubling, diagnostics <= 20 %. Then the optimal 48-release plan
+(``prs3-calib plan --count 48``: candidates, working space, selection), target <= 5 s CPU.
 
 Run from the repository root: ``python3 -m bench.calibration_speed [--quick]``.
 """
@@ -189,9 +189,14 @@ def print_calibration(rows, paper, label):
     by_count = {row['count']: row for row in rows}
     for count, target in ((48, 0.05), (1000, 0.5)):
         if count in by_count:
-            cpu = by_count[count]['ours'].cpu
-            print(f'target N={count} <= {target} s: CPU {cpu:.3f} s '
-                  + ('met' if cpu <= target else 'NOT met'))
+            cpu, wall = by_count[count]['ours'].cpu, by_count[count]['ours'].wall
+            print(f'target N={count} <= {target} s: CPU {cpu:.3f} s (wall {wall:.3f} s), ratio '
+                  f'to target {cpu / target:.2f}: ' + ('met' if cpu <= target else 'NOT met'))
+    growths = [(b['ours'].cpu / a['ours'].cpu) ** (1 / math.log2(b['count'] / a['count']))
+               for a, b in zip(rows, rows[1:])]
+    if growths:
+        print(f'target growth <= 2x per doubling: worst {max(growths):.2f}x '
+              + ('met' if max(growths) <= 2.0 else 'NOT met'))
     worst = max(row['diagnostics'] for row in rows)
     print(f'target diagnostics <= 20 %: worst {100 * worst:.1f} % '
           + ('met' if worst <= 0.2 else 'NOT met'))
@@ -207,15 +212,17 @@ def print_plan(nominal):
     with Clock() as select_clock:
         optimal_plan(nominal, 48, NOISE, fixed=FIXED, candidates=candidates, space=space)
     total = candidates_clock.cpu + space_clock.cpu + select_clock.cpu
+    wall = candidates_clock.wall + space_clock.wall + select_clock.wall
     print(f'candidates ({len(candidates)}): CPU {candidates_clock.cpu:.2f} s; working space: '
           f'{space_clock.cpu:.2f} s; selection: {select_clock.cpu:.2f} s; total CPU '
-          f'{total:.2f} s (target <= 5 s: ' + ('met' if total <= 5.0 else 'NOT met') + ')')
+          f'{total:.2f} s, wall {wall:.2f} s (target <= 5 s CPU: '
+          + ('met' if total <= 5.0 else 'NOT met') + f'; ratio to target {total / 5.0:.2f})')
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--quick', action='store_true',
-                        help='sizes 12, 48, 150 only and no plan timing (< 1 min)')
+                        help='sizes 12, 48, 150 only, one paper residual evaluation (< 1 min)')
     parser.add_argument('--seed', type=int, default=0, help='random seed')
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
@@ -224,8 +231,7 @@ def main():
     sizes = QUICK_SIZES if args.quick else SIZES
     paper, label = paper_seconds(nominal, true, not args.quick)
     print_calibration(calibration_rows(nominal, true, sizes, rng), paper, label)
-    if not args.quick:
-        print_plan(nominal)
+    print_plan(nominal)
 
 
 if __name__ == '__main__':
