@@ -71,14 +71,6 @@ GAUGE_NOTE = ('extended model: the base and platform frames are those of the gau
               '(d01 held at its initial value); absolute accuracy in an external frame needs '
               'an external registration (measured platform points), which encoder-only '
               'readings cannot give')
-#: Scales (m, rad) of the fit coordinates in the LM trust region: the tolerance to which
-#: initial parameters are typically known.
-STEP_SCALE = (1e-3, math.radians(0.1))
-#: An LM fit ends when its last step is below this fraction of the parameters' std.
-STEP_FRACTION = 1e-3
-#: MINPACK xtol: a trust radius of 1e-10 STEP_SCALE (1e-13 m), far below any std, is met
-#: only where rounding stops the cost from decreasing (noise-free readings).
-FLOOR_XTOL = 1e-10
 _D0_NAMES = ('d01', 'd02', 'd03')
 
 
@@ -588,6 +580,16 @@ class _Context:
     max_iterations: int
     held_direction: np.ndarray
     height_prior_std: float
+
+
+#: Scales (m, rad) of the fit coordinates in the LM trust region: the tolerance to which
+#: initial parameters are typically known.
+STEP_SCALE = (1e-3, math.radians(0.1))
+#: An LM fit ends when its last step is below this fraction of the parameters' std.
+STEP_FRACTION = 1e-3
+#: MINPACK xtol: a trust radius of 1e-10 STEP_SCALE (1e-13 m), far below any std, is met
+#: only where rounding stops the cost from decreasing (noise-free readings).
+FLOOR_XTOL = 1e-10
 
 
 def _least_squares(problem, x0, max_iterations):
