@@ -34,8 +34,9 @@ from prs3_calibration.core.kinematics import (
 LOCKED_JOINTS = ((1, 2), (0, 2), (0, 1))
 #: Largest warm-start move of the leg angles (rad) still taken as the same fold.
 WARM_START_MAX_MOVE = 0.1
-#: Largest locked-level distance (m) over which a solved fold seeds a neighbouring release.
-NEIGHBOUR_RADIUS = 0.012
+#: Largest locked-level step (m) over which a solved fold, with its first-order prediction,
+#: seeds a neighbouring release.
+NEIGHBOUR_RADIUS = 0.05
 
 
 class NoSingularityError(KinematicsError):
@@ -413,13 +414,16 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
     """
     Solve the folds of releases `todo` in place (lam, q_rel, start_lam), without warm starts.
 
-    Per released joint, one release (the nearest the joint's locked-level centroid) is traced;
-    every other walks from it in locked-level space in steps of at most NEIGHBOUR_RADIUS, all
-    walks batched: at each step fold Newton starts from the previous step's fold, and the
-    start assembly from the previous start. A step is accepted under the warm-start checks
-    (converged, leg angles moved < WARM_START_MAX_MOVE, in the working-mode box, start
-    assembles); a release whose walk fails is traced (the reference method). The folds met
-    are the same: a fold and its start move continuously with the locked readings.
+    One release (the nearest its joint's locked-level centroid) is traced; the other joints
+    start from its image under the 3-fold symmetry (:func:`_image_origin`; traced too where
+    that fails). Every release walks from its joint's origin in locked-level space in steps of
+    at most NEIGHBOUR_RADIUS, all walks batched: at each step fold Newton starts from the
+    first-order prediction of the fold (its sensitivity to the locked readings), and the
+    start assembly from the prediction of the start. A step is accepted under the warm-start
+    checks (converged, leg angles within WARM_START_MAX_MOVE of the prediction, in the
+    working-mode box, start assembles near its prediction); a release whose walk fails is
+    traced (the reference method). The folds met are the same: a fold and its start move
+    continuously with the locked readings.
     """
     todo = np.asarray(todo, dtype=int)
     upper = geometry(params).lam_upper
@@ -475,11 +479,14 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         lam_n, q_n, ok, slope_n = _fold_newton(
             params, released[rows[n]], next_locked, lam_w[n] + predicted[:, :3],
             q_w[n] + predicted[:, 3], sensitivity=True)
-        ok &= np.max(np.abs(lam_n - lam_w[n]), axis=1) < WARM_START_MAX_MOVE
+        # Continuity: Newton ends near the first-order prediction (within O(step^2)).
+        ok &= np.max(np.abs(lam_n - lam_w[n] - predicted[:, :3]), axis=1) < WARM_START_MAX_MOVE
         ok &= np.all((lam_n > 0.0) & (lam_n < upper), axis=1)
+        previous = full_readings(released[rows[n]], locked[n], start[n])
         triples = full_readings(released[rows[n]], next_locked, next_start)
-        start_n, start_ok = assemble(params, triples, lam0=start_w[n], search=False)
-        ok &= start_ok & (np.max(np.abs(start_n - start_w[n]), axis=1) < WARM_START_MAX_MOVE)
+        start_guess = _closure_predictor(params, start_w[n], previous, triples)
+        start_n, start_ok = assemble(params, triples, lam0=start_guess, search=False)
+        ok &= start_ok & (np.max(np.abs(start_n - start_guess), axis=1) < WARM_START_MAX_MOVE)
         step = n[ok]
         locked[step], start[step] = next_locked[ok], next_start[ok]
         lam_w[step], q_w[step], start_w[step] = lam_n[ok], q_n[ok], start_n[ok]
@@ -492,6 +499,18 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
     start_lam[rows[arrived]] = start_w[arrived]
     for i in rows[~arrived]:
         trace(i)
+
+
+def _closure_predictor(params, lam, q, q_next):
+    """Return lam (N, 3) rad predicted to first order at readings q_next from a closed (lam, q)."""
+    terms = loop_terms(params, lam, q)
+    change = np.einsum('nkj,nj->nk', terms.jac_q, q_next - q)
+    with np.errstate(all='ignore'):
+        try:
+            step = np.linalg.solve(terms.jac_lam, -change[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return lam
+    return np.where(np.all(np.isfinite(step), axis=1, keepdims=True), lam + step, lam)
 
 
 def _image_origin(params, joint, origins):
