@@ -105,9 +105,10 @@ def _fold_system(terms, released, locked_columns=False):
     adj = _adjugate(jac)
     uu, ru, ew = closure_second_terms(terms)
     weighted = np.swapaxes(adj, -1, -2) * PAIR_SIGNS       # [k, c] = adj[c, k] S[k, c]
-    ddet_dlam = 2.0 * (np.einsum('nkc,km,nmc->nm', weighted, PAIR_SIGNS, uu)
-                       + np.einsum('nkm,nkm->nm', weighted, ew))
-    ddet_dq = 2.0 * np.einsum('nkc,km,nmc->nm', weighted, PAIR_SIGNS, ru)
+    # sum_k sum_c weighted[k, c] S[k, m] x[m, c] = sum_c (S^T weighted)[m, c] x[m, c]
+    signed = PAIR_SIGNS.T @ weighted
+    ddet_dlam = 2.0 * (np.sum(signed * uu, axis=2) + np.sum(weighted * ew, axis=1))
+    ddet_dq = 2.0 * np.sum(signed * ru, axis=2)
     system = np.empty((released.size, 4, 4))
     system[:, :3, :3] = jac
     system[:, :3, 3] = terms.jac_q[rows, :, released]
