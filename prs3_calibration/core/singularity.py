@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from prs3_calibration.core.kinematics import (
-    assemble, closure_parameter_jacobian, closure_second_terms, CLOSURE_TOLERANCE,
-    forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
+    assemble, closure_second_terms, CLOSURE_TOLERANCE, forward_kinematics, geometry,
+    KinematicsError, loop_terms, PAIR_SIGNS)
 
 #: LOCKED_JOINTS[i]: the locked joints, in increasing order, when joint i is released.
 LOCKED_JOINTS = ((1, 2), (0, 2), (0, 1))
@@ -37,6 +37,8 @@ WARM_START_MAX_MOVE = 0.1
 #: Largest locked-level step (m) over which a solved fold, with its first-order prediction,
 #: seeds a neighbouring release.
 NEIGHBOUR_RADIUS = 0.05
+#: _PREVIOUS[m]: the pair whose second leg is m (pair k joins legs k and k + 1 mod 3).
+_PREVIOUS = [2, 0, 1]
 
 
 class NoSingularityError(KinematicsError):
@@ -135,6 +137,31 @@ def _null_vectors(jac):
     v = adj[rows, :, col]
     return (w / np.linalg.norm(w, axis=1, keepdims=True),
             v / np.linalg.norm(v, axis=1, keepdims=True))
+
+
+def _left_parameter_jacobian(terms, w):
+    """
+    Return w^T df/dk (N, P) without forming df/dk (N, 3, P) (closure_parameter_jacobian).
+
+    df_k = 2 e_k . (dS_k - dS_(k+1)) - d|p_k - p_(k+1)|^2, so w^T df = 2 sum_m c_m . dS_m
+    - w^T d|p|^2 with c_m = w_m e_m - w_(m-1) e_(m-1); each dS_m term of the chain rule then
+    contracts with c_m first, which turns the (N, 3, 3, P) products into one matrix product.
+    """
+    g = terms.geometry
+    jac = g.jacobian
+    e = terms.pair_vec
+    c = w[:, :, None] * e - (w[:, :, None] * e)[:, _PREVIOUS, :]              # (N, 3, 3)
+    cl, sl = np.cos(terms.lam)[..., None], np.sin(terms.lam)[..., None]
+    length = g.leg_length[:, None]
+    direction = cl * g.e1 + sl * g.e2
+    coefficients = np.concatenate([c, terms.d[..., None] * c, length * cl * c,
+                                   length * sl * c], axis=2)                # (N, 3, 12)
+    stacked = np.concatenate([jac['origin'], jac['rail'], jac['e1'], jac['e2']], axis=1)
+    size = stacked.shape[-1]
+    total = coefficients.reshape(len(w), -1) @ stacked.reshape(-1, size)
+    total += np.einsum('nmx,mx->nm', c, g.rail) @ jac['d0']
+    total += np.einsum('nmx,nmx->nm', c, direction) @ jac['leg_length']
+    return 2.0 * total - w @ jac['platform_sq']
 
 
 @dataclass(frozen=True)
@@ -246,8 +273,7 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, start, start_l
                 f'{reason}{context} (released joint {released[n]}, locked readings '
                 f'{q_locked[n].tolist()} m; {np.count_nonzero(failed)} of {released.size})')
         valid &= ~failed
-    f_k = closure_parameter_jacobian(params, terms)
-    dq_dk = -np.einsum('nk,nkp->np', w, f_k) / w_f_rel[:, None]
+    dq_dk = -_left_parameter_jacobian(terms, w) / w_f_rel[:, None]
     locked = np.array(LOCKED_JOINTS)[released]
     f_locked = np.stack([terms.jac_q[rows, :, locked[:, 0]], terms.jac_q[rows, :, locked[:, 1]]],
                         axis=2)
