@@ -456,3 +456,9 @@ def test_batch_shapes_are_checked():
         solve_folds(params, [1], [[0.25, 0.26]], warm=folds)
     with pytest.raises(ValueError, match='start'):
         singular_reading(params, 0, (0.25, 0.26), start=math.nan)
+
+
+def test_an_empty_batch_gives_empty_folds():
+    folds = solve_folds(KinematicParameters.nominal(), np.zeros(0, dtype=int), np.zeros((0, 2)))
+    assert folds.q_star.shape == (0,) and folds.dq_dk.shape == (0, 12)
+    assert folds.dq_dlocked.shape == (0, 2)

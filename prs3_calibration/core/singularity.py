@@ -158,7 +158,7 @@ def _left_parameter_jacobian(terms, w):
                                    length * sl * c], axis=2)                # (N, 3, 12)
     stacked = np.concatenate([jac['origin'], jac['rail'], jac['e1'], jac['e2']], axis=1)
     size = stacked.shape[-1]
-    total = coefficients.reshape(len(w), -1) @ stacked.reshape(-1, size)
+    total = coefficients.reshape(-1, 36) @ stacked.reshape(36, size)      # also for N = 0
     total += np.einsum('nmx,mx->nm', c, g.rail) @ jac['d0']
     total += np.einsum('nmx,nmx->nm', c, direction) @ jac['leg_length']
     return 2.0 * total - w @ jac['platform_sq']
