@@ -227,3 +227,23 @@ def test_load_references(tmp_path):
             load_references(bad)
     with pytest.raises(ValueError, match='cannot read reference file'):
         load_references(tmp_path / 'missing.yaml')
+
+
+def test_the_stopping_rule_leaves_the_fit_within_a_fraction_of_its_std(monkeypatch):
+    """LM stops at steps below STEP_FRACTION std: a fit run to the rounding floor agrees."""
+    import prs3_calibration.core.calibration as calibration_module
+    true = perturbed(NOMINAL)
+    candidates = fine_candidates('nominal')
+    plan = grid_plan(candidates, 48)
+    readings = readings_of(true, plan, 1e-6, np.random.default_rng(16))
+    initial = NOMINAL.replace(d01=true.d0[0])
+    quick = calibrate(readings, initial, fixed=['d01'], noise_std=1e-6)
+    bound = calibration_module.STEP_FRACTION
+    monkeypatch.setattr(calibration_module, 'STEP_FRACTION', 1e-7)
+    monkeypatch.setattr(calibration_module, 'FLOOR_XTOL', 1e-15)
+    tight = calibrate(readings, initial, fixed=['d01'], noise_std=1e-6)
+    assert quick.success and tight.success
+    free = [PARAMETER_NAMES.index(n) for n in quick.free]
+    difference = np.abs(quick.parameters.as_vector() - tight.parameters.as_vector())[free]
+    assert np.all(difference <= bound * tight.std_dev[free]), difference / tight.std_dev[free]
+    assert quick.iterations < tight.iterations

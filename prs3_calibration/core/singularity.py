@@ -27,14 +27,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from prs3_calibration.core.kinematics import (
-    assemble, closure_parameter_jacobian, closure_second_terms, CLOSURE_TOLERANCE,
-    forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
+    assemble, closure_second_terms, CLOSURE_TOLERANCE, forward_kinematics, geometry,
+    KinematicsError, loop_terms, PAIR_SIGNS)
 from prs3_calibration.core.readings import checked_release, full_readings, LOCKED_JOINTS
 
 #: Largest warm-start move of the leg angles (rad) still taken as the same fold.
 WARM_START_MAX_MOVE = 0.1
-#: Largest locked-level distance (m) over which a solved fold seeds a neighbouring release.
-NEIGHBOUR_RADIUS = 0.012
+#: Largest locked-level step (m) over which a solved fold, with its first-order prediction,
+#: seeds a neighbouring release.
+NEIGHBOUR_RADIUS = 0.05
+#: _PREVIOUS[m]: the pair whose second leg is m (pair k joins legs k and k + 1 mod 3).
+_PREVIOUS = [2, 0, 1]
 
 
 class NoSingularityError(KinematicsError):
@@ -54,23 +57,36 @@ def _adjugate(m):
     return np.stack([_cross(c1, c2), _cross(c2, c0), _cross(c0, c1)], axis=-2)
 
 
-def _fold_system(terms, released):
-    """Return F (N, 4) = [f, det J] and dF/d(lam, q_released) (N, 4, 4)."""
+def _fold_system(terms, released, locked_columns=False):
+    """
+    Return F (N, 4) = [f, det J] and dF/d(lam, q_released) (N, 4, 4).
+
+    With `locked_columns`, also dF/d(locked readings) (N, 4, 2) (locked joints in increasing
+    order), the right-hand side of the fold's sensitivity to the locked readings.
+    """
     rows = np.arange(released.size)
     jac = terms.jac_lam
     adj = _adjugate(jac)
     uu, ru, ew = closure_second_terms(terms)
     weighted = np.swapaxes(adj, -1, -2) * PAIR_SIGNS       # [k, c] = adj[c, k] S[k, c]
-    ddet_dlam = 2.0 * (np.einsum('nkc,km,nmc->nm', weighted, PAIR_SIGNS, uu)
-                       + np.einsum('nkm,nkm->nm', weighted, ew))
-    ddet_dq = 2.0 * np.einsum('nkc,km,nmc->nm', weighted, PAIR_SIGNS, ru)
+    # sum_k sum_c weighted[k, c] S[k, m] x[m, c] = sum_c (S^T weighted)[m, c] x[m, c]
+    signed = PAIR_SIGNS.T @ weighted
+    ddet_dlam = 2.0 * (np.sum(signed * uu, axis=2) + np.sum(weighted * ew, axis=1))
+    ddet_dq = 2.0 * np.sum(signed * ru, axis=2)
     system = np.empty((released.size, 4, 4))
     system[:, :3, :3] = jac
     system[:, :3, 3] = terms.jac_q[rows, :, released]
     system[:, 3, :3] = ddet_dlam
     system[:, 3, 3] = ddet_dq[rows, released]
     value = np.concatenate([terms.f, np.linalg.det(jac)[:, None]], axis=1)
-    return value, system
+    if not locked_columns:
+        return value, system
+    locked = np.array(LOCKED_JOINTS)[released]
+    columns = np.empty((released.size, 4, 2))
+    for c in range(2):
+        columns[:, :3, c] = terms.jac_q[rows, :, locked[:, c]]
+        columns[:, 3, c] = ddet_dq[rows, locked[:, c]]
+    return value, system, columns
 
 
 def _null_vectors(jac):
@@ -83,6 +99,31 @@ def _null_vectors(jac):
     v = adj[rows, :, col]
     return (w / np.linalg.norm(w, axis=1, keepdims=True),
             v / np.linalg.norm(v, axis=1, keepdims=True))
+
+
+def _left_parameter_jacobian(terms, w):
+    """
+    Return w^T df/dk (N, P) without forming df/dk (N, 3, P) (closure_parameter_jacobian).
+
+    df_k = 2 e_k . (dS_k - dS_(k+1)) - d|p_k - p_(k+1)|^2, so w^T df = 2 sum_m c_m . dS_m
+    - w^T d|p|^2 with c_m = w_m e_m - w_(m-1) e_(m-1); each dS_m term of the chain rule then
+    contracts with c_m first, which turns the (N, 3, 3, P) products into one matrix product.
+    """
+    g = terms.geometry
+    jac = g.jacobian
+    e = terms.pair_vec
+    c = w[:, :, None] * e - (w[:, :, None] * e)[:, _PREVIOUS, :]              # (N, 3, 3)
+    cl, sl = np.cos(terms.lam)[..., None], np.sin(terms.lam)[..., None]
+    length = g.leg_length[:, None]
+    direction = cl * g.e1 + sl * g.e2
+    coefficients = np.concatenate([c, terms.d[..., None] * c, length * cl * c,
+                                   length * sl * c], axis=2)                # (N, 3, 12)
+    stacked = np.concatenate([jac['origin'], jac['rail'], jac['e1'], jac['e2']], axis=1)
+    size = stacked.shape[-1]
+    total = coefficients.reshape(-1, 36) @ stacked.reshape(36, size)      # also for N = 0
+    total += np.einsum('nmx,mx->nm', c, g.rail) @ jac['d0']
+    total += np.einsum('nmx,nmx->nm', c, direction) @ jac['leg_length']
+    return 2.0 * total - w @ jac['platform_sq']
 
 
 @dataclass(frozen=True)
@@ -118,14 +159,20 @@ class Folds:
         return full_readings(self.released, self.q_locked, self.q_star)
 
 
-def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12):
-    """Newton on the fold system, batched; return (lam, q_released, converged mask)."""
+def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12, sensitivity=False):
+    """
+    Newton on the fold system, batched; return (lam, q_released, converged mask).
+
+    With `sensitivity`, also d(lam, q_released)/d(locked readings) (N, 4, 2) from the last
+    Newton system (at the fold to within the last step): a first-order predictor of the
+    fold at nearby locked readings.
+    """
     geom = geometry(params)
     lam, q_rel = lam.copy(), q_rel.copy()
     done = np.zeros(released.size, dtype=bool)
     for _ in range(max_iter):
         terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
-        value, system = _fold_system(terms, released)
+        value, system, *columns = _fold_system(terms, released, sensitivity)
         with np.errstate(all='ignore'):
             try:
                 step = np.linalg.solve(system, -value[..., None])[..., 0]
@@ -139,7 +186,15 @@ def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12):
         done |= np.max(np.abs(step), axis=1) < 1e-14
         if np.all(done | np.isnan(q_rel)):
             break
-    return lam, q_rel, done
+    if not sensitivity:
+        return lam, q_rel, done
+    with np.errstate(all='ignore'):
+        try:
+            slope = -np.linalg.solve(system, columns[0])
+        except np.linalg.LinAlgError:
+            slope = np.zeros((released.size, 4, 2))
+    slope[~np.all(np.isfinite(slope), axis=(1, 2))] = 0.0
+    return lam, q_rel, done, slope
 
 
 def _finish(params, released, q_locked, lam, q_rel, cold, start, start_lam, allow_invalid=False,
@@ -180,8 +235,7 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, start, start_l
                 f'{reason}{context} (released joint {released[n]}, locked readings '
                 f'{q_locked[n].tolist()} m; {np.count_nonzero(failed)} of {released.size})')
         valid &= ~failed
-    f_k = closure_parameter_jacobian(params, terms)
-    dq_dk = -np.einsum('nk,nkp->np', w, f_k) / w_f_rel[:, None]
+    dq_dk = -_left_parameter_jacobian(terms, w) / w_f_rel[:, None]
     locked = np.array(LOCKED_JOINTS)[released]
     f_locked = np.stack([terms.jac_q[rows, :, locked[:, 0]], terms.jac_q[rows, :, locked[:, 1]]],
                         axis=2)
@@ -297,7 +351,7 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
 
 
 def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid=False,
-                seed_neighbours=True):
+                seed_neighbours=True, trace_failed=True):
     """
     Solve the singular readings of a batch of releases, with derivatives.
 
@@ -310,7 +364,9 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
     `allow_invalid`, which marks such releases in `.valid` instead (their values are
     meaningless). Cold releases are solved in batches (`seed_neighbours`): a few are traced,
     the others seeded from the nearest solved release of the same joint in locked-level space
-    (see :func:`_cold_folds`); without it every cold release is traced.
+    (see :func:`_cold_folds`); without it every cold release is traced. With `warm` and
+    `trace_failed` False, releases whose warm solve fails are not traced but marked invalid
+    (needs `allow_invalid`): the folds that follow the parameter change continuously.
     """
     released, q_locked = checked_release(released, q_locked)
     n = released.size
@@ -331,8 +387,13 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
         start_w, start_ok = assemble(params, start_triples, lam0=warm.start_lam, search=False)
         ok &= start_ok & (np.max(np.abs(start_w - warm.start_lam), axis=1) < WARM_START_MAX_MOVE)
         lam[ok], q_rel[ok], start_lam[ok], cold = lam_w[ok], q_w[ok], start_w[ok], ~ok
-    _cold_folds(params, released, q_locked, starts, start_triples, np.flatnonzero(cold), lam,
-                q_rel, start_lam, allow_invalid, seed_neighbours)
+    if warm is not None and not trace_failed:
+        if not allow_invalid:
+            raise ValueError('trace_failed=False marks failed warm solves invalid: it needs '
+                             'allow_invalid=True')
+    else:
+        _cold_folds(params, released, q_locked, starts, start_triples, np.flatnonzero(cold),
+                    lam, q_rel, start_lam, allow_invalid, seed_neighbours)
     return _finish(params, released, q_locked, lam, q_rel, cold, starts, start_lam,
                    allow_invalid)
 
@@ -342,13 +403,16 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
     """
     Solve the folds of releases `todo` in place (lam, q_rel, start_lam), without warm starts.
 
-    Per released joint, one release (the nearest the joint's locked-level centroid) is traced;
-    every other walks from it in locked-level space in steps of at most NEIGHBOUR_RADIUS, all
-    walks batched: at each step fold Newton starts from the previous step's fold, and the
-    start assembly from the previous start. A step is accepted under the warm-start checks
-    (converged, leg angles moved < WARM_START_MAX_MOVE, in the working-mode box, start
-    assembles); a release whose walk fails is traced (the reference method). The folds met
-    are the same: a fold and its start move continuously with the locked readings.
+    One release (the nearest its joint's locked-level centroid) is traced; the other joints
+    start from its image under the 3-fold symmetry (:func:`_image_origin`; traced too where
+    that fails). Every release walks from its joint's origin in locked-level space in steps of
+    at most NEIGHBOUR_RADIUS, all walks batched: at each step fold Newton starts from the
+    first-order prediction of the fold (its sensitivity to the locked readings), and the
+    start assembly from the prediction of the start. A step is accepted under the warm-start
+    checks (converged, leg angles within WARM_START_MAX_MOVE of the prediction, in the
+    working-mode box, start assembles near its prediction); a release whose walk fails is
+    traced (the reference method). The folds met are the same: a fold and its start move
+    continuously with the locked readings.
     """
     todo = np.asarray(todo, dtype=int)
     upper = geometry(params).lam_upper
@@ -367,23 +431,30 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         for i in todo:
             trace(i)
         return
-    walkers, origins = [], []
+    walkers, origins = [], {}
     for joint in range(3):
         rows = todo[released[todo] == joint]
         if rows.size == 0:
             continue
-        order = np.argsort(np.linalg.norm(q_locked[rows] - q_locked[rows].mean(axis=0), axis=1))
-        anchor = next((int(rows[n]) for n in order if trace(rows[n])), None)
-        if anchor is None:
-            continue
-        others = rows[rows != anchor]
-        walkers.append(others)
-        origins.append(np.full(others.size, anchor))
-    if not walkers:
+        origin = _image_origin(params, joint, origins)
+        if origin is None:
+            order = np.argsort(np.linalg.norm(q_locked[rows] - q_locked[rows].mean(axis=0),
+                                              axis=1))
+            anchor = next((int(rows[n]) for n in order if trace(rows[n])), None)
+            if anchor is None:
+                continue
+            origin = (q_locked[anchor], starts[anchor], lam[anchor], q_rel[anchor],
+                      start_lam[anchor])
+            rows = rows[rows != anchor]
+        origins[joint] = origin
+        walkers.append(rows)
+    rows = np.concatenate(walkers) if walkers else np.zeros(0, dtype=int)
+    if rows.size == 0:
         return
-    rows, origin = np.concatenate(walkers), np.concatenate(origins)
-    locked, start = q_locked[origin].copy(), starts[origin].copy()
-    lam_w, q_w, start_w = lam[origin].copy(), q_rel[origin].copy(), start_lam[origin].copy()
+    locked, start, lam_w, q_w, start_w = (
+        np.array([origins[j][f] for j in released[rows]], dtype=float) for f in range(5))
+    # First-order predictor of each walker's fold (Newton then starts within O(step^2)).
+    slope_w = _fold_newton(params, released[rows], locked, lam_w, q_w, sensitivity=True)[3]
     walking = np.ones(rows.size, dtype=bool)
     arrived = np.zeros(rows.size, dtype=bool)
     while np.any(walking):
@@ -393,15 +464,22 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         fraction = np.minimum(1.0, NEIGHBOUR_RADIUS / np.maximum(distance, 1e-300))
         next_locked = locked[n] + fraction[:, None] * gap
         next_start = start[n] + fraction * (starts[rows[n]] - start[n])
-        lam_n, q_n, ok = _fold_newton(params, released[rows[n]], next_locked, lam_w[n], q_w[n])
-        ok &= np.max(np.abs(lam_n - lam_w[n]), axis=1) < WARM_START_MAX_MOVE
+        predicted = np.einsum('nij,nj->ni', slope_w[n], next_locked - locked[n])
+        lam_n, q_n, ok, slope_n = _fold_newton(
+            params, released[rows[n]], next_locked, lam_w[n] + predicted[:, :3],
+            q_w[n] + predicted[:, 3], sensitivity=True)
+        # Continuity: Newton ends near the first-order prediction (within O(step^2)).
+        ok &= np.max(np.abs(lam_n - lam_w[n] - predicted[:, :3]), axis=1) < WARM_START_MAX_MOVE
         ok &= np.all((lam_n > 0.0) & (lam_n < upper), axis=1)
+        previous = full_readings(released[rows[n]], locked[n], start[n])
         triples = full_readings(released[rows[n]], next_locked, next_start)
-        start_n, start_ok = assemble(params, triples, lam0=start_w[n], search=False)
-        ok &= start_ok & (np.max(np.abs(start_n - start_w[n]), axis=1) < WARM_START_MAX_MOVE)
+        start_guess = _closure_predictor(params, start_w[n], previous, triples)
+        start_n, start_ok = assemble(params, triples, lam0=start_guess, search=False)
+        ok &= start_ok & (np.max(np.abs(start_n - start_guess), axis=1) < WARM_START_MAX_MOVE)
         step = n[ok]
         locked[step], start[step] = next_locked[ok], next_start[ok]
         lam_w[step], q_w[step], start_w[step] = lam_n[ok], q_n[ok], start_n[ok]
+        slope_w[step] = slope_n[ok]
         done = step[fraction[ok] >= 1.0]
         arrived[done] = True
         walking[done] = False
@@ -410,6 +488,50 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
     start_lam[rows[arrived]] = start_w[arrived]
     for i in rows[~arrived]:
         trace(i)
+
+
+def _closure_predictor(params, lam, q, q_next):
+    """Return lam (N, 3) rad predicted to first order at readings q_next from a closed (lam, q)."""
+    terms = loop_terms(params, lam, q)
+    change = np.einsum('nkj,nj->nk', terms.jac_q, q_next - q)
+    with np.errstate(all='ignore'):
+        try:
+            step = np.linalg.solve(terms.jac_lam, -change[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return lam
+    return np.where(np.all(np.isfinite(step), axis=1, keepdims=True), lam + step, lam)
+
+
+def _image_origin(params, joint, origins):
+    """
+    Return a solved release of `joint` from another joint's, by the robot's 3-fold symmetry.
+
+    For a symmetric robot, relabelling the branches m -> m + s (s = joint - source mod 3) maps
+    a fold of the source joint's release onto a fold of `joint`'s; for a robot near symmetry
+    that image seeds fold Newton like a warm start after a parameter change, under the same
+    checks. Returns (locked (2,), start, lam (3,), q, start_lam (3,)) or None (no source, or
+    the checks fail: the caller traces).
+    """
+    if not origins:
+        return None
+    source, (locked, start, lam, q, start_lam) = next(iter(origins.items()))
+    shift = (joint - source) % 3
+    one = np.array([source])
+    readings = np.roll(full_readings(one, locked[None, :], q)[0], shift)
+    start_triple = np.roll(full_readings(one, locked[None, :], start)[0], shift)
+    image_locked = readings[list(LOCKED_JOINTS[joint])]
+    seed_lam, seed_start_lam = np.roll(lam, shift), np.roll(start_lam, shift)
+    lam_n, q_n, ok = _fold_newton(params, np.array([joint]), image_locked[None, :],
+                                  seed_lam[None, :], readings[joint:joint + 1])
+    start_n, start_ok = assemble(params, start_triple[None, :], lam0=seed_start_lam[None, :],
+                                 search=False)
+    upper = geometry(params).lam_upper
+    ok = (ok[0] and start_ok[0] and np.all((lam_n[0] > 0.0) & (lam_n[0] < upper))
+          and np.max(np.abs(lam_n[0] - seed_lam)) < WARM_START_MAX_MOVE
+          and np.max(np.abs(start_n[0] - seed_start_lam)) < WARM_START_MAX_MOVE)
+    if not ok:
+        return None
+    return image_locked, start_triple[joint], lam_n[0], q_n[0], start_n[0]
 
 
 def _cold_fold(params, released, q_locked, start):
