@@ -29,7 +29,7 @@ from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.references import centre_and_gradient
 from prs3_calibration.service.dataset import ReadingDataset
 import pytest
-from ros_harness import spin_until, wait_for_service
+from ros_harness import spin_until, STARTUP_TIMEOUT_SEC, wait_for_service
 from synthetic_readings import NOMINAL_FILE, reference_yaml, stored_readings, true_robot
 import yaml
 
@@ -166,7 +166,8 @@ def test_calibrate_and_watch_talk_to_the_node(ros_processes, ros_node, tmp_path)
         'calibrator', '--ros-args', '-r', f'__ns:={namespace}',
         '-p', f'dataset_file:={tmp_path / "d.jsonl"}', '-p', f'output_file:={tmp_path / "o.yaml"}',
         name='calibrator')
-    wait_for_service(ros_node, Calibrate, f'{namespace}/calibrate', TIMEOUT_SEC)
+    # Bounds on start-up, not on behaviour: a node starts in seconds on a quiet machine.
+    wait_for_service(ros_node, Calibrate, f'{namespace}/calibrate', STARTUP_TIMEOUT_SEC)
     publisher = ros_node.create_publisher(SingularReading, f'{namespace}/singular_readings',
                                           1000)
     assert spin_until(ros_node, lambda: publisher.get_subscription_count() > 0, TIMEOUT_SEC)
@@ -177,12 +178,15 @@ def test_calibrate_and_watch_talk_to_the_node(ros_processes, ros_node, tmp_path)
     assert spin_until(ros_node, lambda: (tmp_path / 'd.jsonl').exists() and len(
         (tmp_path / 'd.jsonl').read_text().splitlines()) == 48, TIMEOUT_SEC)
     ros_args = ['--ros-args', '-r', f'__ns:={namespace}']
-    watch = ros_processes.start('prs3-calib', 'watch', '--until-done', '--timeout', '30',
-                                *ros_args, name='watch')
-    spin_until(ros_node, lambda: False, 2.0)    # the watcher's subscription connects
+    watch = ros_processes.start('prs3-calib', 'watch', '--until-done', '--timeout',
+                                f'{STARTUP_TIMEOUT_SEC:g}', *ros_args, name='watch')
+    # The node's state is latched: once the watcher prints it, its subscription has matched
+    # and will see the calibration's first iteration.
+    assert spin_until(ros_node, lambda: '] readings 48' in watch.output(), STARTUP_TIMEOUT_SEC), \
+        watch.output()
     client = ros_processes.start('prs3-calib', 'calibrate', '--fix', 'd01', *ros_args,
                                  name='calibrate')
-    assert client.wait(60.0) == 0, client.output()
+    assert client.wait(STARTUP_TIMEOUT_SEC) == 0, client.output()
     assert watch.wait(TIMEOUT_SEC) == 0, watch.output()
     printed = client.output()
     assert 'calibration succeeded: calibrated from 48 readings' in printed

@@ -55,7 +55,7 @@ from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.ros.interface import (
     CALIBRATE_SERVICE, CLEAR_READINGS_SERVICE, extended_message, EXTENDED_PARAMETERS_QOS,
     EXTENDED_PARAMETERS_TOPIC, parameters_message, PARAMETERS_QOS, PARAMETERS_TOPIC,
-    PROGRESS_PUBLISHER_QOS, PROGRESS_TOPIC, READINGS_QOS, READINGS_TOPIC)
+    PROGRESS_PUBLISHER_QOS, PROGRESS_TOPIC, READINGS_QOS, READINGS_TOPIC, take_pending)
 from prs3_calibration.ros.parameters import (
     accept_run_time_changes, boolean, declare_parameters, integer, names, number, numbers,
     one_of, ParameterError, ParameterSpec, text)
@@ -88,8 +88,6 @@ RUNNING_REFUSAL = ('a calibration is running: parameter change refused; set it a
 NAN = float('nan')
 #: Stored readings are logged one line per reading, or during a burst one line per second.
 STORED_LOG_INTERVAL_SEC = 1.0
-#: Readings one subscription dispatch takes at most, so that services are not starved.
-MAX_READINGS_PER_DISPATCH = 1000
 BUSY_MESSAGE = ('a calibration is already running: request refused; call again when it has '
                 'finished (watch calibration/progress)')
 
@@ -384,17 +382,7 @@ class CalibratorNode(Node):
 
     def _on_reading(self, msg, info):
         self._ingest(msg, info)
-        # Take what else has arrived in this one dispatch: an executor round trip costs far
-        # more CPU than a reading, so a burst is drained here instead of one per dispatch.
-        subscription = self._readings_sub
-        for _ in range(MAX_READINGS_PER_DISPATCH):
-            try:
-                with subscription.handle:
-                    taken = subscription.handle.take_message(SingularReading, False)
-            except Exception:   # the subscription is being destroyed: shutting down
-                return
-            if taken is None:
-                return
+        for taken in take_pending(self._readings_sub, SingularReading):
             self._ingest(*taken)
 
     def _ingest(self, msg, info):

@@ -30,7 +30,7 @@ from prs3_calibration.detection.stream import checked_joint_names, JointStateStr
 from prs3_calibration.detection.stream import MESSAGE_REJECTION_KINDS
 from prs3_calibration.ros.interface import (
     DEFAULT_JOINT_NAMES, JOINT_STATES_DEPTH, joint_states_qos, JOINT_STATES_TOPIC, READINGS_QOS,
-    READINGS_TOPIC)
+    READINGS_TOPIC, take_pending)
 from prs3_calibration.ros.parameters import (
     declare_parameters, integer, number, one_of, ParameterError, ParameterSpec)
 from prs3_calibration.ros.runner import run_node
@@ -182,6 +182,13 @@ class DetectorNode(Node):
             f'occurrences are only counted)')
 
     def _on_joint_state(self, msg):
+        self._on_sample(msg)
+        # The rest of a burst in this dispatch: at 1 kHz the executor's round trip, not the
+        # detector, is what a loaded machine cannot keep up with.
+        for taken, _ in take_pending(self._subscription, JointState):
+            self._on_sample(taken)
+
+    def _on_sample(self, msg):
         stamp = msg.header.stamp
         readings = self.stream.feed(stamp.sec, stamp.nanosec, msg.name, msg.position)
         if self.stream.ignored_joints and 'extra_joints' not in self._logged_kinds:

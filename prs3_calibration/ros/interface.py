@@ -72,6 +72,30 @@ STATE_NAMES = {CalibrationProgress.IDLE: 'IDLE', CalibrationProgress.COLLECTING:
 FINISHED_STATES = (CalibrationProgress.SUCCEEDED, CalibrationProgress.FAILED)
 
 
+#: Most messages one subscription callback takes from its queue beyond the one dispatched.
+MAX_TAKEN_PER_DISPATCH = 1000
+
+
+def take_pending(subscription, msg_type, limit=MAX_TAKEN_PER_DISPATCH):
+    """
+    Yield (message, info) already queued on `subscription`, at most `limit`, then stop.
+
+    Called from the subscription's callback: an executor round trip costs far more CPU than a
+    small message, so a burst (a 1 kHz joint-state stream on a loaded machine) is drained in
+    one dispatch instead of one message per dispatch. Stops quietly when the subscription is
+    being destroyed (shutting down).
+    """
+    for _ in range(limit):
+        try:
+            with subscription.handle:
+                taken = subscription.handle.take_message(msg_type, False)
+        except Exception:   # the subscription is being destroyed: shutting down
+            return
+        if taken is None:
+            return
+        yield taken
+
+
 def parameters_message(params):
     """Return a KinematicParameters message for a 12-vector or core KinematicParameters."""
     v = params.as_vector() if isinstance(params, KinematicParameters) else params
