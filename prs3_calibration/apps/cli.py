@@ -22,8 +22,10 @@ commands go last, after ``--ros-args`` (e.g. ``--ros-args -r __ns:=/robot``).
 
 import argparse
 import math
+from pathlib import Path
 import sys
 
+from prs3_calibration.apps.demo_models import ROBOTS as DEMO_ROBOTS
 from prs3_calibration.apps.field_commands import add_field_commands, FIELD_COMMANDS
 from prs3_calibration.apps.field_commands import FieldCommandError
 from prs3_calibration.core.model import PARAMETER_NAMES
@@ -75,6 +77,14 @@ def _seconds(text):
     return value
 
 
+def _demo_robot(text):
+    """Return a demo robot choice: a name of DEMO_ROBOTS or an existing truth YAML path."""
+    if text in DEMO_ROBOTS or Path(text).is_file():
+        return text
+    raise argparse.ArgumentTypeError(f'expected {", ".join(DEMO_ROBOTS)} or a truth YAML '
+                                     f'file, got {text!r}')
+
+
 def _add_fix(parser, help_text):
     parser.add_argument(
         '--fix', nargs='+', action='extend', default=[], metavar='NAME',
@@ -94,16 +104,28 @@ def build_parser():
     demo = commands.add_parser(
         'demo', help='run the simulated end-to-end calibration (three nodes over DDS)',
         description='Start driver_sim, detector and calibrator on an isolated ROS domain, run '
-                    'the measurement plan on the simulated robot, calibrate, print the '
-                    'parameters against the simulated truth and the pose error before and '
-                    'after, write plots, stop everything. Absolute reference: the simulated '
-                    "robot's d01, as a homing measurement would give it.")
+                    'the measurement plan on the simulated robot, calibrate (one call per '
+                    'model), print the verdicts, the gauge-aligned parameter errors against '
+                    'the simulated truth and the pose error before and after, absolute and '
+                    'gauge-aligned, write plots, stop everything. Absolute reference: the '
+                    "simulated robot's d01, as a homing measurement would give it.")
+    demo.add_argument('--robot', type=_demo_robot, default='simulated', metavar='ROBOT',
+                      help='the simulated truth: ' + '; '.join(
+                          f'{name}: {description}' for name, (_, description)
+                          in DEMO_ROBOTS.items())
+                      + '; or a truth YAML of either model (default: simulated)')
+    demo.add_argument('--models', nargs='+', choices=('12', 'extended'), metavar='MODEL',
+                      help="models to ask the calibrator for, in order: '12', 'extended' "
+                           '(default: 12 for a 12-parameter truth, 12 then extended for a '
+                           'robot with errors beyond the 12 parameters)')
     demo.add_argument('--noise', type=_length, default=1e-6, metavar='STD',
                       help='encoder noise standard deviation, m (default 1e-6)')
     demo.add_argument('--resolution', type=_length, default=1e-7, metavar='STEP',
                       help='encoder quantisation step, m (default 1e-7; 0 = none)')
     demo.add_argument('--plan', metavar='FILE',
-                      help='plan YAML (default: the installed config/demo_plan.yaml)')
+                      help='plan YAML (default: the installed config/demo_plan.yaml for a '
+                           '12-parameter truth, config/extended_plan.yaml, the plan '
+                           'recommended for the extended model, otherwise)')
     demo.add_argument('--time-scale', type=_time_scale, default=2.0, metavar='X',
                       help='simulated seconds per wall second (default 2; 0: as fast as '
                            'driver_sim can publish, faster than the detector keeps up)')

@@ -69,18 +69,26 @@ def plot_convergence(path, costs):
     return _save(pyplot, figure, path)
 
 
-def plot_pose_errors(path, labels, rms_values, max_values):
-    """Write RMS and max platform position errors (um, log scale) per model to `path`."""
+def plot_pose_errors(path, labels, series):
+    """
+    Write platform position errors (um, log scale) per parameter set to `path`, grouped bars.
+
+    `labels` name the parameter sets (e.g. nominal, each calibrated model); `series` is a
+    list of (name, values m, one per label; None or NaN where there is none), e.g. RMS
+    absolute and RMS gauge-aligned.
+    """
     pyplot = _pyplot()
-    figure, axes = pyplot.subplots(figsize=(6.5, 3.8))
+    figure, axes = pyplot.subplots(figsize=(7.5, 4.0))
     index = np.arange(len(labels))
-    width = 0.38
-    rms_um = np.asarray(rms_values, dtype=float) * 1e6
-    max_um = np.asarray(max_values, dtype=float) * 1e6
-    axes.bar(index - width / 2, rms_um, width, label='RMS')
-    axes.bar(index + width / 2, max_um, width, label='max')
-    for x, value in zip(index - width / 2, rms_um):
-        axes.annotate(f'{value:.3g}', (x, value), ha='center', va='bottom', fontsize='small')
+    width = 0.8 / max(len(series), 1)
+    for k, (name, values) in enumerate(series):
+        microns = np.array([np.nan if v is None else v for v in values], dtype=float) * 1e6
+        x = index - 0.4 + width * (k + 0.5)
+        shown = np.isfinite(microns)
+        axes.bar(x[shown], microns[shown], width, label=name)
+        for xk, value in zip(x[shown], microns[shown]):
+            axes.annotate(f'{value:.3g}', (xk, value), ha='center', va='bottom',
+                          fontsize='small')
     axes.set_yscale('log')
     axes.set_xticks(index, labels)
     axes.set(ylabel='platform position error (um)',

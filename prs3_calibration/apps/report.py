@@ -82,3 +82,82 @@ def result_summary(result):
               for index, residual in result.excluded]
     lines += [f'warning: {warning}' for warning in result.warnings]
     return '\n'.join(lines)
+
+
+def _error_scale(name, model):
+    """Return (factor, unit) for an error of parameter `name`: um, or urad for angles."""
+    return (1e6, 'urad') if model.unit_of(name) == 'rad' else (1e6, 'um')
+
+
+def _cell(value, width, text=None):
+    if text is not None:
+        return f'{text:>{width}}'
+    return f'{value:>{width}.3g}' if value is not None and math.isfinite(value) else \
+        f'{"-":>{width}}'
+
+
+def identifiable_error_table(outcomes):
+    """
+    Return a table (str) of the gauge-aligned identifiable parameter errors of each model.
+
+    `outcomes` are ModelOutcome-like objects with `label`, `errors` ({name: error}, rad / m,
+    or None without a fit) and `std` ({name: std} or {}); errors shown in um and urad, with
+    error / std where the model reports a standard deviation for that parameter.
+    """
+    from prs3_calibration.core.extended_model import EXTENDED_MODEL
+
+    names = next((list(o.errors) for o in outcomes if o.errors), [])
+    header = f'{"parameter":<10} {"unit":<4}'
+    for outcome in outcomes:
+        header += f' {outcome.label + " error":>22} {"err/std":>7}'
+    lines = [header, '-' * len(header)]
+    for name in names:
+        factor, unit = _error_scale(name, EXTENDED_MODEL)
+        line = f'{name:<10} {unit:<4}'
+        for outcome in outcomes:
+            error = (outcome.errors or {}).get(name)
+            std = (outcome.std or {}).get(name)
+            ratio = error / std if error is not None and std else None
+            line += (' ' + _cell(None if error is None else factor * error, 22)
+                     + ' ' + _cell(ratio, 7))
+        lines.append(line)
+    return '\n'.join(lines)
+
+
+def _yes_no(value):
+    return 'unknown' if value is None else ('yes' if value else 'NO')
+
+
+def model_comparison_table(outcomes, before):
+    """
+    Return the side-by-side verdicts and pose errors (str) of the fitted models.
+
+    `outcomes` ModelOutcome-like (label, success, kept, adequate, chi2_per_dof, pose); `before`
+    the PoseError of the nominal parameters. Position errors are RMS (max) over the working
+    space in um, absolute and gauge-aligned (best rigid alignment of the frames removed).
+    """
+    width = 26
+    rows = [('', [o.label for o in outcomes])]
+    rows.append(('calibrator answer', ['succeeded' if o.success else 'FAILED'
+                                       for o in outcomes]))
+    rows.append(('parameters kept', ['yes' if o.kept else 'no: previous kept'
+                                     for o in outcomes]))
+    rows.append(('chi2 / dof', [_cell(o.chi2_per_dof, 0).strip() for o in outcomes]))
+    rows.append(('adequate (chi-square)', [_yes_no(o.adequate) for o in outcomes]))
+
+    def microns(pose, rms, peak):
+        if pose is None:
+            return '-'
+        return f'{getattr(pose, rms) * 1e6:.4g} ({getattr(pose, peak) * 1e6:.4g}) um'
+    for title, rms, peak in (('after, absolute', 'rms_position', 'max_position'),
+                             ('after, gauge-aligned', 'rms_position_aligned',
+                              'max_position_aligned')):
+        rows.append((title, [microns(o.pose, rms, peak) for o in outcomes]))
+    lines = [f'{title:<24}' + ''.join(f'{cell:>{width}}' for cell in cells)
+             for title, cells in rows]
+    lines.insert(1, '-' * len(lines[0]))
+    absolute = microns(before, 'rms_position', 'max_position')
+    lines.append(f'{"before (nominal)":<24}{absolute:>{width}} absolute, '
+                 f'{microns(before, "rms_position_aligned", "max_position_aligned")} '
+                 'gauge-aligned')
+    return '\n'.join(lines)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-from prs3_calibration.core.gauge import gauge_held_names, gauge_representative
+from prs3_calibration.core.gauge import GAUGE_HELD, gauge_held_names, gauge_representative
 from prs3_calibration.core.kinematics import forward_kinematics, KinematicsError
 from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
 from prs3_calibration.core.models import model_named, model_of_vector
@@ -68,9 +68,9 @@ DEFAULT_HEIGHT_PRIOR_STD = 1e-3
 HOMING_PRIOR_STD = 1e-5
 #: What fixes the frames of an extended-model calibration (its reference note and warning).
 GAUGE_NOTE = ('extended model: the base and platform frames are those of the gauge convention '
-              '(d01 held at its initial value); absolute accuracy in an external frame needs '
-              'an external registration (measured platform points), which encoder-only '
-              'readings cannot give')
+              '(d01 held at its homing prior, else at its initial value); absolute accuracy '
+              'in an external frame needs an external registration (measured platform '
+              'points), which encoder-only readings cannot give')
 _D0_NAMES = ('d01', 'd02', 'd03')
 
 
@@ -466,6 +466,27 @@ def _validated_priors(priors, model=None):
     return priors
 
 
+def _priors_in_gauge(priors, initial):
+    """
+    Return (priors, initial) of an extended-model fit: a d01 prior sets the gauge's d01.
+
+    The gauge convention (core.gauge) holds d01 at a reference value, a homing value when
+    there is one: a prior on d01 moves `initial` to the gauge-equivalent robot with that d01
+    and is not a residual row (held, it would only add its misfit to the chi-square). Priors
+    on the other held parameters raise CalibrationError: the convention fixes them.
+    """
+    held = [n for n in priors if n in GAUGE_HELD and n != 'd01']
+    if held:
+        raise CalibrationError(f'priors on {", ".join(held)}: the extended model\'s gauge '
+                               'convention holds them (core.gauge); give priors on d01 (a '
+                               'homing value) or on the free parameters only')
+    if 'd01' not in priors:
+        return priors, initial
+    priors = dict(priors)
+    value, _ = priors.pop('d01')
+    return priors, gauge_representative(initial, reference=initial.replace(d01=value))
+
+
 def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std=None,
               progress=None, max_iterations=100, height_prior_std=DEFAULT_HEIGHT_PRIOR_STD,
               model='12'):
@@ -507,6 +528,8 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
     except ValueError as error:
         raise CalibrationError(str(error)) from None
     priors = _validated_priors(priors, model)
+    if gauge:
+        priors, initial = _priors_in_gauge(priors, initial)
     if noise_std is not None and not (math.isfinite(noise_std) and noise_std > 0.0):
         raise CalibrationError(f'noise_std must be > 0 m or None, got {noise_std!r}')
     if height_prior_std is not None and not (math.isfinite(height_prior_std)

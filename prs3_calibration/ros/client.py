@@ -21,11 +21,12 @@ spun in the caller's thread; the command line and the demo use it without ros2cl
 
 import time
 
-from prs3_calibration.ros.interface import (  # noqa: F401 (parameters_vector: for callers)
-    CALIBRATE_SERVICE, event_dict, EVENTS_QOS, EVENTS_TOPIC, FINISHED_STATES,
-    PARAMETERS_QOS, PARAMETERS_TOPIC, parameters_vector, PROGRESS_QOS, PROGRESS_TOPIC,
-    STATE_NAMES)
-from prs3_calibration_msgs.msg import CalibrationProgress, KinematicParameters
+from prs3_calibration.ros.interface import (  # noqa: F401 (*_vector: for callers)
+    CALIBRATE_SERVICE, event_dict, EVENTS_QOS, EVENTS_TOPIC, EXTENDED_PARAMETERS_QOS,
+    EXTENDED_PARAMETERS_TOPIC, extended_vector, FINISHED_STATES, PARAMETERS_QOS,
+    PARAMETERS_TOPIC, parameters_vector, PROGRESS_QOS, PROGRESS_TOPIC, STATE_NAMES)
+from prs3_calibration_msgs.msg import CalibrationProgress, ExtendedParameters
+from prs3_calibration_msgs.msg import KinematicParameters
 from prs3_calibration_msgs.srv import Calibrate
 import rclpy
 from rclpy.context import Context
@@ -133,6 +134,11 @@ class RosSession:
         return self.node.create_subscription(
             KinematicParameters, PARAMETERS_TOPIC, callback, PARAMETERS_QOS)
 
+    def subscribe_extended_parameters(self, callback):
+        """Call `callback(msg)` for published extended parameters (transient local)."""
+        return self.node.create_subscription(
+            ExtendedParameters, EXTENDED_PARAMETERS_TOPIC, callback, EXTENDED_PARAMETERS_QOS)
+
     def subscribe_events(self, callback, topic=EVENTS_TOPIC):
         """
         Call `callback(dict)` for every driver_sim event (JSON std_msgs/String) on `topic`.
@@ -174,10 +180,14 @@ class RosSession:
                 f'no answer from {client.service_name!r} within {timeout_sec:g} s')
         return future.result()
 
-    def calibrate(self, fixed=(), wait_sec=10.0, timeout_sec=None):
-        """Call ``calibrate`` holding `fixed` (names; empty: the node's default)."""
+    def calibrate(self, fixed=(), wait_sec=10.0, timeout_sec=None, model=''):
+        """
+        Call ``calibrate`` holding `fixed` (names; empty: the node's default).
+
+        `model` '12', 'extended' or 'auto' ('': the node's model parameter).
+        """
         client = self.client(Calibrate, CALIBRATE_SERVICE, wait_sec)
-        request = Calibrate.Request(fixed_parameters=list(fixed))
+        request = Calibrate.Request(fixed_parameters=list(fixed), model=str(model))
         return self.call(client, request, timeout_sec)
 
     def trigger(self, name, wait_sec=10.0, timeout_sec=30.0):

@@ -77,8 +77,9 @@ class StoredReading:
         return (self.stamp, self.released, self.q)
 
     def reading(self):
-        """Return the :class:`Reading` the calibration uses."""
-        return Reading(self.released, self.q)
+        """Return the :class:`Reading` the calibration uses, with its precision when known."""
+        # 0 is what a detector that does not fill peak_std leaves: unknown, as None.
+        return Reading(self.released, self.q, self.peak_std or None)
 
     def to_dict(self):
         """Return the JSON layout of one dataset line."""
