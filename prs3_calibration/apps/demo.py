@@ -60,7 +60,13 @@ from prs3_calibration.service.wiring import (
 HOMING_STD = 1e-7
 #: Longest wait for the nodes to come up, s (each imports numpy, scipy and rclpy).
 NODE_START_TIMEOUT_SEC = 120.0
+#: After the plan, wait for the last readings while they keep coming: give up once none has
+#: arrived for this long (s), a CPU-starved detector may still be working through its queue.
 READINGS_AFTER_PLAN_SEC = 3.0
+#: Peak speed of the driver's commanded moves between releases, m/s: half the simulated time
+#: of the extended plan is moves at the driver's default 0.2 m/s (kinematic, they do not touch
+#: the releases' physics).
+MOVE_SPEED = 0.5
 
 
 class DemoError(RuntimeError):
@@ -128,6 +134,7 @@ class Collector:
         self.parameters = []
         self.extended = []
         self.costs_of = {}
+        self.stored_at_call = {}
         self.plan_complete = None
         self.finished = 0
 
@@ -172,7 +179,8 @@ def node_overrides(args, files):
                        'reference_file': files['references'] or ''},
         'driver_sim': {'robot_file': files['truth'], 'plan_file': files['plan'],
                        'encoder_noise_std': args.noise, 'encoder_resolution': args.resolution,
-                       'time_scale': args.time_scale, 'seed': args.seed},
+                       'time_scale': args.time_scale, 'seed': args.seed,
+                       'move_speed': MOVE_SPEED},
     }
 
 
@@ -218,9 +226,7 @@ def run_nodes(args, files, domain, models):
         passed = complete['outcomes'].get('passed_fold', 0)
         _say(f'plan complete: outcomes {complete["outcomes"]}, '
              f'{complete["simulated_sec"]:.1f} s simulated in {complete["wall_sec"]:.1f} s')
-        with contextlib.suppress(DemoError):
-            _wait(session, nodes, lambda: collector.readings >= passed,
-                  READINGS_AFTER_PLAN_SEC, 'the last readings')
+        _wait_for_readings(session, nodes, collector, passed)
         if collector.readings < passed:
             _say(f'WARNING: {collector.readings} readings stored for {passed} releases '
                  f'that passed their fold (detector summary below; logs in '
@@ -229,6 +235,7 @@ def run_nodes(args, files, domain, models):
         for model in models:
             _say(f'calling calibrate (model {model!r}) on {collector.readings} readings ...')
             collector.costs = []
+            collector.stored_at_call[model] = _stored_count(files['dataset'])
             answers[model] = session.calibrate(wait_sec=NODE_START_TIMEOUT_SEC,
                                                timeout_sec=args.timeout, model=model)
             collector.costs_of[model] = collector.costs
@@ -236,6 +243,22 @@ def run_nodes(args, files, domain, models):
                 _check_published(session, nodes, collector, answers[model])
         session.spin_for(0.2)
     return answers, collector
+
+
+def _stored_count(path):
+    """Return how many readings the dataset file holds now (0 when there is none)."""
+    return len(ReadingDataset(path, repair=False).readings) if Path(path).exists() else 0
+
+
+def _wait_for_readings(session, nodes, collector, count):
+    """Wait until `count` readings are stored, or none has arrived for a while."""
+    while collector.readings < count:
+        seen = collector.readings
+        with contextlib.suppress(DemoError):
+            _wait(session, nodes, lambda: collector.readings > seen,
+                  READINGS_AFTER_PLAN_SEC, 'the last readings')
+        if collector.readings == seen:
+            return
 
 
 def _check_published(session, nodes, collector, response):
@@ -322,7 +345,8 @@ def run(args):
     # The gauge convention's reference: nominal, with the homing d01 the calibrator holds.
     reference = (EXTENDED_MODEL.embed(nominal).replace(d01=float(robot.truth.d0[0]))
                  if files['references'] else nominal)
-    outcomes = model_outcomes(answers, models, stored, files, nominal, robot.truth, reference)
+    outcomes = model_outcomes(answers, models, stored, collector.stored_at_call, files, nominal,
+                              robot.truth, reference)
     before = pose_error(nominal, robot.truth)
     summary = demo_summary(outcomes, nominal, robot, before, collector, reference)
     held = summary['held']
@@ -346,20 +370,21 @@ def _answer_vectors(response):
             np.array(parameters_vector(response.std_dev)))
 
 
-def model_outcomes(answers, models, stored, files, nominal, truth, reference):
+def model_outcomes(answers, models, stored, stored_at_call, files, nominal, truth, reference):
     """
     Return the ModelOutcome of each model, in order, checked against an offline solve.
 
-    Each call is solved again offline from the same dataset, settings and start (the nominal
-    robot, then the last parameters the calibrator kept) as `prs3-calib solve` would: the
+    Each call is solved again offline from the same readings (the dataset's first
+    `stored_at_call[model]`), settings and start (the nominal robot, then the last parameters
+    the calibrator kept) as `prs3-calib solve` would: the
     calibrator's accepted results must be identical; a refused fit (inadequate, say) is not
     in the answer, which carries the kept parameters, so its figures come from that solve.
     """
-    readings = [r.reading() for r in stored]
     settings = solve_settings((), files['references'], None)
     start, outcomes = nominal, []
     for model in models:
         response = answers[model]
+        readings = [r.reading() for r in stored[:stored_at_call[model]]]
         try:
             offline, _ = solve_model(solve, readings, start, settings, model)
         except CalibrationError as error:
