@@ -56,6 +56,9 @@ def dataset(tmp_path):
     (['plan', '--count', '12'], 'the following arguments are required: --out'),
     (['demo', '--time-scale', 'fast'], "expected a number, got 'fast'"),
     (['demo', '--noise', 'big'], "expected a length in metres, got 'big'"),
+    (['demo', '--robot', 'factory'],
+     "expected simulated, manufactured or a truth YAML file, got 'factory'"),
+    (['demo', '--models', '36'], "invalid choice: '36'"),
 ])
 def test_bad_usage_exits_2_with_a_message(capsys, arguments, message):
     with pytest.raises(SystemExit) as exit_info:
