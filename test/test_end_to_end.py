@@ -32,7 +32,7 @@ import yaml
 DEMO_TIMEOUT_SEC = 240.0
 SUMMARY_KEYS = {'success', 'parameter_names', 'nominal', 'estimate', 'std_dev', 'true',
                 'readings', 'pose_error_before', 'pose_error_after',
-                'pose_error_after_relative'}
+                'pose_error_after_relative', 'robot', 'model', 'models'}
 
 
 def run_demo(ros_processes, folder, *options):
@@ -46,6 +46,9 @@ def run_demo(ros_processes, folder, *options):
     summary = json.loads(summary_path.read_text())
     assert set(summary) == SUMMARY_KEYS
     assert summary['success'] and summary['parameter_names'] == list(PARAMETER_NAMES)
+    # The simulated robot matches the 12-parameter model: one model asked for, and adequate.
+    assert summary['robot'] == 'simulated' and set(summary['models']) == {'12'}
+    assert summary['models']['12']['adequate'] is True, summary['models']['12']
     return summary, output
 
 

@@ -62,7 +62,7 @@ HOMING_STD = 1e-7
 NODE_START_TIMEOUT_SEC = 120.0
 #: After the plan, wait for the last readings while they keep coming: give up once none has
 #: arrived for this long (s), a CPU-starved detector may still be working through its queue.
-READINGS_AFTER_PLAN_SEC = 3.0
+READINGS_AFTER_PLAN_SEC = 10.0
 #: Peak speed of the driver's commanded moves between releases, m/s: half the simulated time
 #: of the extended plan is moves at the driver's default 0.2 m/s (kinematic, they do not touch
 #: the releases' physics).
