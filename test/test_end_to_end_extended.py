@@ -28,6 +28,7 @@ model (1 um Gaussian noise, 0.1 um steps, fixed seed) on the same true trajector
 import functools
 
 import numpy as np
+from prs3_calibration.core.calibration import CalibrationError
 from prs3_calibration.core.extended_model import EXTENDED_MODEL, load_parameters
 from prs3_calibration.core.gauge import GAUGE_HELD, gauge_representative
 from prs3_calibration.core.identifiability import identifiability
@@ -41,6 +42,7 @@ from prs3_calibration.service.paths import config_file
 from prs3_calibration.service.solve import solve, solve_settings
 from prs3_calibration.simulation.plan_run import simulate_plan
 from prs3_calibration.simulation.simulator import encoder_readings, ReleaseOutcome
+import pytest
 from scipy.stats import chi2
 
 RATE_HZ = 1000.0
@@ -84,6 +86,14 @@ def detected(stamps, q, **overrides):
     return found
 
 
+@functools.lru_cache(maxsize=None)
+def noisy_found():
+    """Return the detector's readings of the stream with 1 um noise and 0.1 um steps."""
+    stamps, q_true, _ = true_stream()
+    return tuple(detected(stamps, encoder_readings(q_true, 1e-7, 1e-6,
+                                                   np.random.default_rng(2026))))
+
+
 def stored(found, folder):
     """Store detector readings as the calibrator does; return the dataset's Readings."""
     dataset = ReadingDataset(folder / 'readings.jsonl')
@@ -104,9 +114,7 @@ def test_the_plan_identifies_the_extended_model():
 
 
 def test_noisy_readings_flag_the_12_parameter_model_and_fit_the_extended_one(tmp_path):
-    stamps, q_true, _ = true_stream()
-    q = encoder_readings(q_true, 1e-7, 1e-6, np.random.default_rng(2026))
-    readings = stored(detected(stamps, q), tmp_path)
+    readings = stored(noisy_found(), tmp_path)
     assert len(readings) == len(distinct_plan())
     assert all(r.std is not None and r.std > 0.0 for r in readings)
     settings = solve_settings()      # precision: each reading's std, from the detector
@@ -145,3 +153,20 @@ def test_noise_free_readings_recover_the_identifiable_geometry_to_1e_7(tmp_path)
     error = aligned_error(result)
     worst = int(np.argmax(np.abs(error)))
     assert np.max(np.abs(error)) <= 1e-7, (EXTENDED_MODEL.parameter_names[worst], error[worst])
+
+
+def test_a_homing_prior_on_d01_sets_the_extended_gauge_and_other_held_priors_are_refused(
+        tmp_path):
+    readings = stored(noisy_found(), tmp_path)
+    d01 = float(manufactured().d0[0])
+    homed = solve_settings(loaded=({'d01': (d01, 1e-7)}, []))
+    result, _ = solve_model(solve, readings, nominal(), homed, 'extended')
+    # Held at the homing value, not a residual row on a held parameter: the fit is as adequate
+    # as without it (the same gauge-equivalent robot, up to the solver's tolerance).
+    assert result.success and result.adequate, result.message
+    assert result.parameters.d0[0] == d01
+    free, _ = solve_model(solve, readings, nominal(), solve_settings(), 'extended')
+    assert abs(result.chi2_per_dof - free.chi2_per_dof) <= 1e-6 * free.chi2_per_dof
+    tilted = solve_settings(loaded=({'tilt1': (0.0, 1e-4)}, []))
+    with pytest.raises(CalibrationError, match='tilt1'):
+        solve_model(solve, readings, nominal(), tilted, 'extended')
