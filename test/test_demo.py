@@ -25,12 +25,12 @@ from types import SimpleNamespace
 
 import numpy as np
 from prs3_calibration.apps.demo import demo_summary, truth_as
-from prs3_calibration.apps.demo_models import (
-    evaluate, IDENTIFIABLE, ModelOutcome, pose_error, resolve_robot)
+from prs3_calibration.apps.demo_models import evaluate, IDENTIFIABLE, ModelOutcome, resolve_robot
 from prs3_calibration.apps.report import identifiable_error_table, model_comparison_table
 from prs3_calibration.core.extended_model import EXTENDED_MODEL, ExtendedParameters
 from prs3_calibration.core.gauge import move_base, rotation_about
 from prs3_calibration.core.model import KinematicParameters
+from prs3_calibration.core.pose_error import pose_error
 import pytest
 
 #: The JSON keys the demo has always written; `models`, `robot` and `model` are added.

@@ -38,14 +38,14 @@ import time
 
 import numpy as np
 from prs3_calibration.apps.demo_models import (
-    aligned, DEFAULT_MODELS, DEFAULT_PLANS, evaluate, MODEL_LABELS, ModelOutcome, pose_error,
-    resolve_robot)
+    aligned, DEFAULT_MODELS, DEFAULT_PLANS, evaluate, MODEL_LABELS, ModelOutcome, resolve_robot)
 from prs3_calibration.apps.report import (
     identifiable_error_table, model_comparison_table, parameter_table)
 from prs3_calibration.core.calibration import CalibrationError
 from prs3_calibration.core.extended_model import EXTENDED_MODEL, ExtendedParameters
 from prs3_calibration.core.model import KinematicParameters
 from prs3_calibration.core.plan import Plan
+from prs3_calibration.core.pose_error import pose_error
 from prs3_calibration.core.singularity import LOCKED_JOINTS, solve_folds
 from prs3_calibration.service.dataset import ReadingDataset
 from prs3_calibration.service.model_choice import solve_model

@@ -30,8 +30,7 @@ from pathlib import Path
 import numpy as np
 from prs3_calibration.core.extended_model import EXTENDED_MODEL, load_parameters
 from prs3_calibration.core.gauge import GAUGE_HELD, gauge_representative
-from prs3_calibration.core.kinematics import assemble, forward_kinematics
-from prs3_calibration.core.planning import validate
+from prs3_calibration.core.pose_error import pose_error
 from prs3_calibration.service.paths import config_file
 
 #: Named robots of the demo: (truth file in config/, what it is).
@@ -171,41 +170,6 @@ class ModelOutcome:
                         if self.std_dev is not None else None),
             'identifiable_errors': self.errors,
         }
-
-
-@dataclass(frozen=True)
-class _InterimPoseError:
-    """Interim figures until core.pose_error lands (m)."""
-
-    rms_position: float
-    max_position: float
-    rms_position_relative: float
-    max_position_relative: float
-    vertical_offset: float
-    poses: int
-    rms_position_aligned: float
-    max_position_aligned: float
-
-
-def pose_error(model, truth):
-    """INTERIM: commanded error (validate) and the Kabsch-aligned prediction error (m)."""
-    figures = validate(model, truth)
-    rng = np.random.default_rng(7)
-    q = rng.uniform(0.22, 0.31, size=(300, 3))
-    _, ok_truth = assemble(truth, q)
-    _, ok_model = assemble(model, q)
-    q = q[ok_truth & ok_model]
-    a = forward_kinematics(model, q).joints.mean(axis=1)
-    b = forward_kinematics(truth, q).joints.mean(axis=1)
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))])
-    rotation = vt.T @ flip @ u.T
-    error = np.linalg.norm((a - ca) @ rotation.T + cb - b, axis=1)
-    return _InterimPoseError(figures.rms_position, figures.max_position,
-                             figures.rms_position_relative, figures.max_position_relative,
-                             figures.vertical_offset, figures.poses,
-                             float(np.sqrt(np.mean(error ** 2))), float(error.max()))
 
 
 def evaluate(outcome, truth, reference):
