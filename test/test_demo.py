@@ -152,3 +152,12 @@ def test_no_accepted_fit_gives_a_failed_summary_with_null_figures(robot, nominal
     assert entry['adequate'] is None and entry['chi2_per_dof'] is None
     assert entry['pose_error_after'] is None and entry['pose_error_after_aligned'] is None
     assert math.isfinite(summary['pose_error_before'])
+
+
+def test_a_parameter_without_a_finite_std_gets_no_ratio():
+    # A rank-deficient fit reports an infinite spread on its undetermined combination.
+    outcome = SimpleNamespace(label='extended', errors={'l1': 1e-3, 'l2': 2e-6},
+                              std={'l1': math.inf, 'l2': 1e-6})
+    _, _, l1, l2 = identifiable_error_table([outcome]).splitlines()
+    assert l1.split() == ['l1', 'um', '1e+03', '-']
+    assert l2.split() == ['l2', 'um', '2', '2']

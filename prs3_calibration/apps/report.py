@@ -117,7 +117,9 @@ def identifiable_error_table(outcomes):
         for outcome in outcomes:
             error = (outcome.errors or {}).get(name)
             std = (outcome.std or {}).get(name)
-            ratio = error / std if error is not None and std else None
+            # No ratio where the fit reports no finite spread (a rank-deficient fit: inf).
+            ratio = (error / std if error is not None and std and math.isfinite(std)
+                     else None)
             line += (' ' + _cell(None if error is None else factor * error, 22)
                      + ' ' + _cell(ratio, 7))
         lines.append(line)
