@@ -488,7 +488,7 @@ def _report(args, files, nominal, robot, outcomes, held, before, collector, stor
         _say(f"reading precision (the detector's peak-fit standard error): median "
              f'{np.median(precisions) * 1e6:.3g} um over {precisions.size} readings (encoder '
              f'noise {args.noise * 1e6:.3g} um: the fit averages samples)')
-    labels = ['nominal'] + [o.label for o in outcomes]
+    labels = ['nominal'] + [o.label + ('' if o.kept else '\n(fit refused)') for o in outcomes]
     plots = [plot_pose_errors(
         files['out'] / 'pose_error.png', labels,
         [('RMS, absolute', [before.rms_position]
