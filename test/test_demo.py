@@ -24,8 +24,10 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+from prs3_calibration.apps.cli import DEMO_ROBOTS
 from prs3_calibration.apps.demo import demo_summary, truth_as
-from prs3_calibration.apps.demo_models import evaluate, IDENTIFIABLE, ModelOutcome, resolve_robot
+from prs3_calibration.apps.demo_models import (
+    evaluate, IDENTIFIABLE, ModelOutcome, resolve_robot, ROBOTS)
 from prs3_calibration.apps.report import identifiable_error_table, model_comparison_table
 from prs3_calibration.core.extended_model import EXTENDED_MODEL, ExtendedParameters
 from prs3_calibration.core.gauge import move_base, rotation_about
@@ -49,6 +51,10 @@ def robot():
 @pytest.fixture(scope='module')
 def nominal():
     return KinematicParameters.nominal()
+
+
+def test_the_command_line_offers_the_named_robots():
+    assert list(DEMO_ROBOTS) == list(ROBOTS)
 
 
 def test_named_robots_and_a_truth_file_resolve_and_a_bad_name_is_refused(tmp_path):

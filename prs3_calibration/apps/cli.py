@@ -25,12 +25,17 @@ import math
 from pathlib import Path
 import sys
 
-from prs3_calibration.apps.demo_models import ROBOTS as DEMO_ROBOTS
 from prs3_calibration.apps.field_commands import add_field_commands, FIELD_COMMANDS
 from prs3_calibration.apps.field_commands import FieldCommandError
 from prs3_calibration.core.model import PARAMETER_NAMES
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+#: The demo's named robots (apps.demo_models.ROBOTS, not imported here: the client commands
+#: start without the demo's imports).
+DEMO_ROBOTS = {
+    'simulated': 'matches the 12-parameter model',
+    'manufactured': 'machining errors beyond the 12 parameters',
+}
 #: Most releases `plan` optimises (~0.3 s of CPU a release here, so a few minutes at most).
 MAX_PLAN_COUNT = 1000
 
@@ -111,7 +116,7 @@ def build_parser():
                     "simulated robot's d01, as a homing measurement would give it.")
     demo.add_argument('--robot', type=_demo_robot, default='simulated', metavar='ROBOT',
                       help='the simulated truth: ' + '; '.join(
-                          f'{name}: {description}' for name, (_, description)
+                          f'{name} ({description})' for name, description
                           in DEMO_ROBOTS.items())
                       + '; or a truth YAML of either model (default: simulated)')
     demo.add_argument('--models', nargs='+', choices=('12', 'extended'), metavar='MODEL',
