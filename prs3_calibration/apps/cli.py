@@ -21,6 +21,7 @@ commands go last, after ``--ros-args`` (e.g. ``--ros-args -r __ns:=/robot``).
 """
 
 import argparse
+from pathlib import Path
 import sys
 
 from prs3_calibration.apps.argument_types import finite_number, positive_int
@@ -29,6 +30,12 @@ from prs3_calibration.apps.field_commands import FieldCommandError
 from prs3_calibration.core.model import PARAMETER_NAMES
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+#: The demo's named robots (apps.demo_models.ROBOTS, not imported here: the client commands
+#: start without the demo's imports).
+DEMO_ROBOTS = {
+    'simulated': 'matches the 12-parameter model',
+    'manufactured': 'machining errors beyond the 12 parameters',
+}
 #: Most releases `plan` optimises (~0.3 s of CPU a release here, so a few minutes at most).
 MAX_PLAN_COUNT = 1000
 
@@ -41,6 +48,14 @@ class CommandError(Exception):
 _length = finite_number('a length in metres', 'a finite length >= 0 m', lambda v: v >= 0.0)
 _time_scale = finite_number('a number', 'a finite number >= 0', lambda v: v >= 0.0)
 _seconds = finite_number('seconds', '> 0 s', lambda v: v > 0.0)
+
+
+def _demo_robot(text):
+    """Return a demo robot choice: a name of DEMO_ROBOTS or an existing truth YAML path."""
+    if text in DEMO_ROBOTS or Path(text).is_file():
+        return text
+    raise argparse.ArgumentTypeError(f'expected {", ".join(DEMO_ROBOTS)} or a truth YAML '
+                                     f'file, got {text!r}')
 
 
 def _add_fix(parser, help_text):
@@ -62,16 +77,28 @@ def build_parser():
     demo = commands.add_parser(
         'demo', help='run the simulated end-to-end calibration (three nodes over DDS)',
         description='Start driver_sim, detector and calibrator on an isolated ROS domain, run '
-                    'the measurement plan on the simulated robot, calibrate, print the '
-                    'parameters against the simulated truth and the pose error before and '
-                    'after, write plots, stop everything. Absolute reference: the simulated '
-                    "robot's d01, as a homing measurement would give it.")
+                    'the measurement plan on the simulated robot, calibrate (one call per '
+                    'model), print the verdicts, the gauge-aligned parameter errors against '
+                    'the simulated truth and the pose error before and after, absolute and '
+                    'gauge-aligned, write plots, stop everything. Absolute reference: the '
+                    "simulated robot's d01, as a homing measurement would give it.")
+    demo.add_argument('--robot', type=_demo_robot, default='simulated', metavar='ROBOT',
+                      help='the simulated truth: ' + '; '.join(
+                          f'{name} ({description})' for name, description
+                          in DEMO_ROBOTS.items())
+                      + '; or a truth YAML of either model (default: simulated)')
+    demo.add_argument('--models', nargs='+', choices=('12', 'extended'), metavar='MODEL',
+                      help="models to ask the calibrator for, in order: '12', 'extended' "
+                           '(default: 12 for a 12-parameter truth, 12 then extended for a '
+                           'robot with errors beyond the 12 parameters)')
     demo.add_argument('--noise', type=_length, default=1e-6, metavar='STD',
                       help='encoder noise standard deviation, m (default 1e-6)')
     demo.add_argument('--resolution', type=_length, default=1e-7, metavar='STEP',
                       help='encoder quantisation step, m (default 1e-7; 0 = none)')
     demo.add_argument('--plan', metavar='FILE',
-                      help='plan YAML (default: the installed config/demo_plan.yaml)')
+                      help='plan YAML (default: the installed config/demo_plan.yaml for a '
+                           '12-parameter truth, config/extended_plan.yaml, the plan '
+                           'recommended for the extended model, otherwise)')
     demo.add_argument('--time-scale', type=_time_scale, default=2.0, metavar='X',
                       help='simulated seconds per wall second (default 2; 0: as fast as '
                            'driver_sim can publish, faster than the detector keeps up)')

@@ -327,6 +327,28 @@ def _checked_priors(priors, model=None):
     return priors
 
 
+def _priors_in_gauge(priors, initial, gauge):
+    """
+    Return (priors, initial) of an extended-model fit: a d01 prior sets the gauge's d01.
+
+    The gauge convention (core.gauge) holds the `gauge` names, d01 at a reference value, a
+    homing value when there is one: a prior on a held d01 moves `initial` to the
+    gauge-equivalent robot with that d01 and is not a residual row (held, it would only add its
+    misfit to the chi-square). Priors on the other held parameters raise CalibrationError:
+    the convention fixes them.
+    """
+    held = [n for n in priors if n in gauge and n != 'd01']
+    if held:
+        raise CalibrationError(f'priors on {", ".join(held)}: the extended model\'s gauge '
+                               'convention holds them (core.gauge); give priors on d01 (a '
+                               'homing value) or on the free parameters only')
+    if 'd01' not in priors or 'd01' not in gauge:
+        return priors, initial
+    priors = dict(priors)
+    value, _ = priors.pop('d01')
+    return priors, gauge_representative(initial, reference=initial.replace(d01=value))
+
+
 def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std=None,
               progress=None, max_iterations=100, height_prior_std=DEFAULT_HEIGHT_PRIOR_STD,
               model='12'):
@@ -370,6 +392,8 @@ def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std
     if gauge:
         initial = gauge_representative(initial, reference=initial)
     priors = _checked_priors(priors, model)
+    if gauge:
+        priors, initial = _priors_in_gauge(priors, initial, gauge)
     if noise_std is not None and not (math.isfinite(noise_std) and noise_std > 0.0):
         raise CalibrationError(f'noise_std must be > 0 m or None, got {noise_std!r}')
     if height_prior_std is not None and not (math.isfinite(height_prior_std)
