@@ -57,12 +57,22 @@ class Recorder:
         self.names, self.stamps, self.positions, self.velocities = [], [], [], []
         self.arrival = []
         self.events = []
-        node.create_subscription(JointState, f'{namespace}/joint_states', self._on_state,
-                                 joint_states_qos())
+        self._joint_state = JointState
+        self._states = node.create_subscription(
+            JointState, f'{namespace}/joint_states', self._on_state, joint_states_qos())
         node.create_subscription(String, f'{namespace}/driver_sim/events', self._on_event,
                                  EVENTS_QOS)
 
     def _on_state(self, msg):
+        from prs3_calibration.ros.interface import take_pending
+
+        self._record(msg)
+        # Drain the burst in one dispatch, as the detector node does: a test process spinning
+        # one message per dispatch falls behind a 1-2 kHz stream on a loaded machine.
+        for taken, _ in take_pending(self._states, self._joint_state):
+            self._record(taken)
+
+    def _record(self, msg):
         self.names.append(tuple(msg.name))
         self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         self.positions.append(tuple(msg.position))
@@ -108,7 +118,7 @@ def test_stream_and_a_plan_end_to_end(ros_node, ros_processes):
     # to reach the plan's end and some idle holding after it, then stop the node (SIGTERM
     # ends it cleanly).
     end_ns = round(recorder.of_kind('plan_complete')[0]['stamp'] * 1e9) + 100_000_000
-    assert spin_until(ros_node, lambda: recorder.stamps[-1] >= end_ns, 20.0)
+    assert spin_until(ros_node, lambda: recorder.stamps[-1] >= end_ns, STARTUP_SEC)
     assert ros_processes.stop(driver) == 0
     assert 'Traceback' not in driver.output()
 

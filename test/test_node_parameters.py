@@ -88,6 +88,11 @@ def test_checks_name_the_parameter_and_the_accepted_range():
     assert integer(1)('n', 3.0) == 3
     with pytest.raises(ParameterError, match="^model must be one of '12', 'extended'"):
         one_of('12', 'extended', 'auto')('model', '13')
+    # `-p model:=12` arrives as an integer; 13 and True are still refused.
+    assert one_of('12', 'extended', 'auto')('model', 12) == '12'
+    for value in (13, True, 12.0):
+        with pytest.raises(ParameterError, match=f'^model must be one of .*got {value!r}$'):
+            one_of('12', 'extended', 'auto')('model', value)
     assert names()('fixed', []) == [] and names()('fixed', None) == []
     with pytest.raises(ParameterError, match='distinct'):
         names()('fixed', ['d01', 'd01'])

@@ -62,6 +62,9 @@ ADEQUACY_SIGNIFICANCE = 1e-3
 #: fit RMS is a few micrometres at most), so tens of micrometres mean gross errors in the
 #: readings or a robot the model cannot represent.
 RESIDUAL_CEILING = 50e-6
+#: Locked readings (m) closer than this count as one configuration when the robust fit counts
+#: what its kept readings over-determine (repeats differ by encoder noise, plans by mm).
+CONFIGURATION_TOLERANCE = 1e-4
 #: Largest fraction of the readings the robust fit may set aside as gross errors; beyond it
 #: the readings are inconsistent and the calibration fails.
 MAX_EXCLUDED_FRACTION = 0.25
@@ -575,7 +578,31 @@ def _set_aside_gross_errors(problem, solution, kept, problem_of, precision_known
     except (KinematicsError, ValueError):
         return start           # the robust fit left the valid range
     kept, problem, solution = fit
-    return (kept, problem, solution) if kept.size < total else start
+    if kept.size == total or not _redundant(whole, kept, problem.basis.shape[1]):
+        return start
+    return kept, problem, solution
+
+
+def _configurations(problem, rows):
+    """Return the number of distinct configurations among `problem`'s readings `rows`."""
+    cells = np.round(problem.q_locked[rows] / CONFIGURATION_TOLERANCE)
+    return len({(int(j), *cell) for j, cell in zip(problem.released[rows], cells)})
+
+
+def _redundant(whole, kept, n_free):
+    """
+    Return whether the readings kept still over-determine the model as a robust fit needs.
+
+    A trimmed fit can only tell gross errors from the bulk while the bulk's distinct
+    configurations outnumber (all distinct configurations + free parameters) / 2, the
+    breakdown bound of least trimmed squares: with fewer, dropping the configurations a model
+    cannot follow leaves a fit that is exact only for want of readings to contradict it (a
+    12-configuration plan, 11 free parameters: any 11 fit exactly). Repeats of one
+    configuration count once: they check each other, not the model.
+    """
+    everything = np.arange(whole.measured.size)
+    index = np.searchsorted(whole.kept, kept)
+    return 2 * _configurations(whole, index) >= _configurations(whole, everything) + n_free + 1
 
 
 def _settle(whole, x, kept, problem_of, precision_known, max_iterations, limit, rounds=5):

@@ -239,8 +239,16 @@ def text(nonempty=False, what='a string'):
 
 
 def one_of(*choices):
-    """Check one of the strings `choices`."""
+    """
+    Check one of the strings `choices`.
+
+    An integer whose digits are a choice is that choice: ``-p model:=12`` and
+    ``ros2 param set ... model 12`` reach the node as the integer 12 (YAML typing).
+    """
     def checked(name, value):
+        if (isinstance(value, int) and not isinstance(value, bool)
+                and str(value) in choices):
+            return str(value)
         if value not in choices or not isinstance(value, str):
             raise ParameterError(f'{name} must be one of {", ".join(map(repr, choices))}, got '
                                  f'{value!r}')
