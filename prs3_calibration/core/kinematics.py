@@ -186,7 +186,8 @@ def in_working_mode(params, lam, jac_lam):
     """
     lam = np.asarray(lam)
     in_box = np.all((lam > 0.0) & (lam < geometry(params).lam_upper), axis=-1)
-    return in_box & (np.linalg.det(jac_lam) > 0.0)
+    with np.errstate(invalid='ignore'):     # unsolved (NaN) poses are not in the mode
+        return in_box & (np.linalg.det(jac_lam) > 0.0)
 
 
 def solve_closure(params, q, lam0, max_iter=40, max_step=0.2):

@@ -171,9 +171,9 @@ def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12, sensitivit
     lam, q_rel = lam.copy(), q_rel.copy()
     done = np.zeros(released.size, dtype=bool)
     for _ in range(max_iter):
-        terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
-        value, system, *columns = _fold_system(terms, released, sensitivity)
-        with np.errstate(all='ignore'):
+        with np.errstate(all='ignore'):    # rows that diverged are NaN and stay marked so
+            terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
+            value, system, *columns = _fold_system(terms, released, sensitivity)
             try:
                 step = np.linalg.solve(system, -value[..., None])[..., 0]
             except np.linalg.LinAlgError:
