@@ -256,3 +256,20 @@ def test_a_driver_restart_with_earlier_stamps_starts_a_new_stream(ros_node, ros_
     assert log.count('a new stream') == 1, log
     assert 'stamp earlier than the previous' not in log
     assert 'stream restarts: 1' in log
+
+
+def test_lost_releases_of_both_kinds_are_logged_without_killing_the_node(ros_node):
+    """A release lost before its peak (info) then one lost past it (warning): both logged."""
+    from prs3_calibration.detection.detector import AbandonedRelease
+    from prs3_calibration.ros.detector import DetectorNode
+
+    node = DetectorNode(context=ros_node.context)
+    try:
+        detector = node.detector
+        for peak_passed in (False, True, False, True):
+            detector.abandoned.append(AbandonedRelease(0, 'stream_gap', 1.0, 0.02, peak_passed))
+            detector.abandoned_count += 1
+            node._log_abandoned()       # rclpy raises if one call site changes severity
+        assert node._abandoned_seen == 4
+    finally:
+        node.destroy_node()

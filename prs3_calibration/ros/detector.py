@@ -217,9 +217,12 @@ class DetectorNode(Node):
         self._abandoned_seen = self.detector.abandoned_count
         for lost in list(self.detector.abandoned)[-new:]:
             # A release past its peak is certainly lost; before it, the same pattern is also
-            # the start of a commanded move, which is normal.
-            log = self.get_logger().warning if lost.peak_passed else self.get_logger().info
-            log(lost.describe())
+            # the start of a commanded move, which is normal. Two call sites: rclpy refuses
+            # (ValueError) a call site whose severity changes between calls.
+            if lost.peak_passed:
+                self.get_logger().warning(lost.describe())
+            else:
+                self.get_logger().info(lost.describe())
 
     def summary(self):
         """Return a one-line account of the messages seen, rejected and readings published."""
