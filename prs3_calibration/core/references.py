@@ -47,8 +47,8 @@ from prs3_calibration.core.kinematics import closure_parameter_jacobian, forward
 from prs3_calibration.core.kinematics import loop_terms
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
 from prs3_calibration.core.models import COMPLEX_STEP, cross, model_of_vector
+from prs3_calibration.core.yaml_files import read_yaml
 from scipy.spatial.transform import Rotation
-import yaml
 
 #: Coordinate names of a point reference, in axis order.
 AXES = ('x', 'y', 'z')
@@ -366,13 +366,7 @@ def load_references(path):
     :class:`PointReference` per `points` entry. Raises ValueError naming the file, the entry
     index and the field.
     """
-    try:
-        with open(path) as stream:
-            data = yaml.safe_load(stream)
-    except OSError as error:
-        raise ValueError(f'cannot read reference file {path}: {error.strerror}') from None
-    except yaml.YAMLError as error:
-        raise ValueError(f'{path}: not valid YAML: {error}') from None
+    data = read_yaml(path, 'reference')
     data = {} if data is None else data
     if not isinstance(data, dict) or set(data) - {'priors', 'heights', 'points'}:
         raise ValueError(f'{path}: expected a mapping with keys "priors", "heights" and / or '
