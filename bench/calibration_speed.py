@@ -18,10 +18,12 @@ Benchmark the calibration's cost against the number of readings, and the optimal
 Calibration from nominal (d01 held at the true value, 1 um encoder noise) of a robot that
 matches the 12-parameter model (bench.calibration's perturbation), on N random feasible
 releases, N = 12, 48, 150, 500, 1000 (``--quick``: 12, 48, 150, and only one residual
-evaluation of the paper pipeline, whose whole fit takes minutes). Printed per N: wall and CPU
-seconds of calibrate(); the ratio against (a) the paper's pipeline (bisection + finite-
-difference LM, bench.calibration.PaperPipeline) run on its own 12-reading plan (noise-free, 12
-free parameters), and (b) a plain scipy least_squares(method='trf') with the analytic envelope
+evaluation of the paper pipeline, whose whole fit takes minutes). Each calibration runs
+``--repeats`` times from a cold start (no cached geometry) and the median CPU run is reported:
+on a shared machine single runs vary by 2x. Printed per N: wall and CPU seconds of
+calibrate(); the ratio against (a) the paper's pipeline (bisection + finite-difference LM,
+bench.calibration.PaperPipeline) run on its own 12-reading plan (noise-free, 12 free
+parameters), and (b) a plain scipy least_squares(method='trf') with the analytic envelope
 Jacobian and no diagnostics, run here on the same readings; the share of calibrate() spent in
 diagnostics (screening, covariance, adequacy: _Screen, _set_aside_gross_errors, _summarise);
 and the growth of the CPU time per doubling of N. Targets: 48 readings <= 50 ms, 1000 <= 0.5 s,
@@ -39,6 +41,7 @@ from bench.calibration import PaperPipeline, PERTURBATION, readings_of
 import numpy as np
 from prs3_calibration import calibrate, KinematicParameters, paper_plan, Plan, solve_folds
 import prs3_calibration.core.calibration as calibration_module
+import prs3_calibration.core.kinematics as kinematics
 from prs3_calibration.core.planning import (
     candidate_configurations, LOCK_BAND, optimal_plan, workspace)
 from scipy.optimize import least_squares
@@ -130,21 +133,34 @@ def plain_trf(readings, initial):
     return least_squares(fun, k0[free], jac=jac, method='trf', x_scale='jac')
 
 
-def calibration_rows(nominal, true, sizes, rng):
-    """Time calibrate() and the plain trf on each size; return rows of measurements."""
+def timed(function, repeats):
+    """Return (result, Clock of the run with the median CPU time, its diagnostics share)."""
+    runs = []
+    for _ in range(repeats):
+        # Each run starts cold: no geometry (or its Jacobian) cached from an earlier one.
+        kinematics._cached_geometry.cache_clear()
+        with DiagnosticsTimer() as diagnostics, Clock() as clock:
+            result = function()
+        runs.append((clock.cpu, clock, diagnostics.seconds / max(clock.cpu, 1e-12), result))
+    runs.sort(key=lambda run: run[0])
+    _, clock, share, result = runs[len(runs) // 2]
+    return result, clock, share
+
+
+def calibration_rows(nominal, true, sizes, rng, repeats):
+    """Time calibrate() and the plain trf on each size (median of `repeats`); return rows."""
     initial = nominal.replace(d01=true.d0[0])
     rows = []
     for count in sizes:
         readings = readings_of(true, random_plan(nominal, true, count, rng), NOISE, rng)
-        with DiagnosticsTimer() as diagnostics, Clock() as ours:
-            result = calibrate(readings, initial, fixed=FIXED, noise_std=NOISE)
-        with Clock() as plain:
-            reference = plain_trf(readings, initial)
+        result, ours, share = timed(
+            lambda: calibrate(readings, initial, fixed=FIXED, noise_std=NOISE), repeats)
+        reference, plain, _ = timed(lambda: plain_trf(readings, initial), repeats)
         free = [i for i, n in enumerate(nominal.model.parameter_names) if n not in FIXED]
         agreement = np.max(np.abs(result.parameters.as_vector()[free] - reference.x))
         rows.append({'count': count, 'ours': ours, 'plain': plain,
                      'iterations': result.iterations, 'success': result.success,
-                     'diagnostics': diagnostics.seconds / ours.cpu, 'agreement': agreement})
+                     'diagnostics': share, 'agreement': agreement})
     return rows
 
 
@@ -224,13 +240,15 @@ def main():
     parser.add_argument('--quick', action='store_true',
                         help='sizes 12, 48, 150 only, one paper residual evaluation (< 1 min)')
     parser.add_argument('--seed', type=int, default=0, help='random seed')
+    parser.add_argument('--repeats', type=int, default=5,
+                        help='runs per size; the median CPU time is reported (default 5)')
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     nominal = KinematicParameters.nominal()
     true = KinematicParameters.from_vector(nominal.as_vector() + PERTURBATION)
     sizes = QUICK_SIZES if args.quick else SIZES
     paper, label = paper_seconds(nominal, true, not args.quick)
-    print_calibration(calibration_rows(nominal, true, sizes, rng), paper, label)
+    print_calibration(calibration_rows(nominal, true, sizes, rng, args.repeats), paper, label)
     print_plan(nominal)
 
 

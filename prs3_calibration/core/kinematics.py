@@ -41,6 +41,7 @@ PAIR_SIGNS = np.array([[1.0, -1.0, 0.0], [0.0, 1.0, -1.0], [-1.0, 0.0, 1.0]])
 CLOSURE_TOLERANCE = 1e-13
 _EZ = np.array([0.0, 0.0, 1.0])
 _NEXT = [1, 2, 0]
+_BRANCHES, _NEXT_BRANCHES = np.arange(3), np.array(_NEXT)
 
 
 class KinematicsError(ValueError):
@@ -83,6 +84,21 @@ class Geometry:
     radial: np.ndarray
     gamma: np.ndarray
     start_radius: np.ndarray
+
+    @cached_property
+    def leg_e1(self):
+        """Return l_i e1_i (3, 3) m: the leg vector at lam_i = 0, rows."""
+        return self.leg_length[:, None] * self.e1
+
+    @cached_property
+    def leg_e2(self):
+        """Return l_i e2_i (3, 3) m: the leg vector at lam_i = 90 deg, rows."""
+        return self.leg_length[:, None] * self.e2
+
+    @cached_property
+    def next_rail(self):
+        """Return the rails r_(i+1) (3, 3), rows: the second branch of each pair."""
+        return self.rail[_NEXT_BRANCHES]
 
     @cached_property
     def jacobian(self):
@@ -144,18 +160,25 @@ def loop_terms(params, lam, q, geom=None):
     g = geometry(params) if geom is None else geom
     lam = np.asarray(lam, dtype=float)
     d = np.asarray(q, dtype=float) + g.d0
-    cl, sl = np.cos(lam)[..., None], np.sin(lam)[..., None]
-    length = g.leg_length[:, None]
-    circle = length * (cl * g.e1 + sl * g.e2)
-    joints = g.origin + d[..., None] * g.rail + circle
-    leg_dir = length * (cl * g.e2 - sl * g.e1)
-    leg_second = -circle
-    # Pair k joins branches PAIRS[k] = (k, k + 1 mod 3): e_k = S_k - S_(k+1) (PAIR_SIGNS rows).
-    pair_vec = joints - joints[..., _NEXT, :]
-    f = np.sum(pair_vec * pair_vec, axis=-1) - g.platform_sq
-    jac_lam = 2.0 * PAIR_SIGNS * (pair_vec @ np.swapaxes(leg_dir, -1, -2))
-    jac_q = 2.0 * PAIR_SIGNS * (pair_vec @ g.rail.T)
-    return LoopTerms(g, lam, d, joints, leg_dir, leg_second, pair_vec, f, jac_lam, jac_q)
+    cl, sl = np.cos(lam), np.sin(lam)
+    # einsum broadcasts the (..., 3) angles over the (3, 3) leg vectors faster than `*` does.
+    circle = np.einsum('...m,mx->...mx', cl, g.leg_e1) + np.einsum('...m,mx->...mx', sl, g.leg_e2)
+    joints = np.einsum('...m,mx->...mx', d, g.rail) + circle + g.origin
+    leg_dir = np.einsum('...m,mx->...mx', cl, g.leg_e2) - np.einsum('...m,mx->...mx', sl, g.leg_e1)
+    # Pair k joins branches PAIRS[k] = (k, k + 1 mod 3): e_k = S_k - S_(k+1) (PAIR_SIGNS rows),
+    # so row k of each Jacobian has two non-zero entries: +2 e_k.x_k and -2 e_k.x_(k+1).
+    pair_vec = joints - joints[..., _NEXT_BRANCHES, :]
+    f = np.einsum('...kx,...kx->...k', pair_vec, pair_vec) - g.platform_sq
+    jac_lam = np.zeros(lam.shape + (3,))
+    jac_lam[..., _BRANCHES, _BRANCHES] = np.einsum('...kx,...kx->...k', pair_vec, leg_dir)
+    jac_lam[..., _BRANCHES, _NEXT_BRANCHES] = -np.einsum('...kx,...kx->...k', pair_vec,
+                                                         leg_dir[..., _NEXT_BRANCHES, :])
+    jac_lam *= 2.0
+    jac_q = np.zeros(lam.shape + (3,))
+    jac_q[..., _BRANCHES, _BRANCHES] = np.einsum('...kx,kx->...k', pair_vec, g.rail)
+    jac_q[..., _BRANCHES, _NEXT_BRANCHES] = -np.einsum('...kx,kx->...k', pair_vec, g.next_rail)
+    jac_q *= 2.0
+    return LoopTerms(g, lam, d, joints, leg_dir, -circle, pair_vec, f, jac_lam, jac_q)
 
 
 def closure(params, lam, q):
@@ -190,6 +213,23 @@ def in_working_mode(params, lam, jac_lam):
         return in_box & (np.linalg.det(jac_lam) > 0.0)
 
 
+#: Newton's last step (rad, m): converging quadratically, a step this small below the previous
+#: one leaves an error of order its square (1e-18), far below rounding.
+NEWTON_FINAL_STEP = 1e-9
+
+
+def newton_converged(step_size, previous_size):
+    """
+    Return where Newton has converged, from this and the previous step's size (rad, m).
+
+    Converged: the step is at rounding level (1e-14), or it is below NEWTON_FINAL_STEP and
+    below 1e-3 of the step before (quadratic convergence observed: the error left is of order
+    the step squared). A slowly converging entry goes on to the rounding level.
+    """
+    return (step_size < 1e-14) | ((step_size < NEWTON_FINAL_STEP)
+                                  & (step_size < 1e-3 * previous_size))
+
+
 def solve_closure(params, q, lam0, max_iter=40, max_step=0.2):
     """
     Newton-solve f(lam; q) = 0 from `lam0`, batched; return (lam, converged mask).
@@ -197,31 +237,51 @@ def solve_closure(params, q, lam0, max_iter=40, max_step=0.2):
     Steps are capped at `max_step` rad so Newton stays in the basin it starts in. Converged
     entries have |f| <= CLOSURE_TOLERANCE; no working-mode check is made here.
     """
+    lam, converged, _ = _newton_closure(params, q, lam0, max_iter, max_step)
+    return lam, converged
+
+
+def _newton_closure(params, q, lam0, max_iter=40, max_step=0.2):
+    """Return (lam, converged mask, LoopTerms at lam): :func:`solve_closure` and its terms."""
     q = np.asarray(q, dtype=float)
     lam = np.array(np.broadcast_to(lam0, q.shape), dtype=float)
     geom = geometry(params)
     done = np.zeros(q.shape[:-1], dtype=bool)
+    previous = np.full(q.shape[:-1], np.inf)
     for _ in range(max_iter):
         terms = loop_terms(params, lam, q, geom)
-        small = np.max(np.abs(terms.f), axis=-1) <= CLOSURE_TOLERANCE
         try:
-            step = np.linalg.solve(terms.jac_lam, -terms.f[..., None])[..., 0]
+            step, size = closure_step(terms, max_step)
         except np.linalg.LinAlgError:
             break
-        step_norm = np.max(np.abs(step), axis=-1, keepdims=True)
-        step = np.where(np.isfinite(step_norm),
-                        step * np.minimum(1.0, max_step / np.maximum(step_norm, 1e-300)), 0.0)
-        # A converged entry takes one more (tiny) polishing step, then it is frozen.
         lam = np.where(done[..., None], lam, lam + step)
-        newly = small & (step_norm[..., 0] < 1e-12)
-        if np.all(done | newly):
-            done |= newly
+        # An entry whose step is not finite cannot move: it stops (and fails the check below).
+        done |= newton_converged(size, previous) | ~np.isfinite(size)
+        previous = size
+        if np.all(done):
             break
-        done |= newly
     terms = loop_terms(params, lam, q, geom)
-    converged = np.all(np.isfinite(terms.f), axis=-1) & (
+    return lam, closed(terms), terms
+
+
+def closure_step(terms, max_step=0.2):
+    """
+    Return (Newton step (..., 3) rad, its size (...)) on the closure at `terms`.
+
+    The step is capped at `max_step` rad (Newton stays in the basin it starts in); where it
+    is not finite it is 0 and its size is not finite. Raises LinAlgError on a singular system.
+    """
+    step = np.linalg.solve(terms.jac_lam, -terms.f[..., None])[..., 0]
+    size = np.max(np.abs(step), axis=-1)
+    finite = np.isfinite(size)[..., None]
+    scale = np.minimum(1.0, max_step / np.maximum(size, 1e-300))[..., None]
+    return np.where(finite, step * scale, 0.0), size
+
+
+def closed(terms):
+    """Return where the loop at `terms` closes: finite residuals within CLOSURE_TOLERANCE."""
+    return np.all(np.isfinite(terms.f), axis=-1) & (
         np.max(np.abs(terms.f), axis=-1) <= CLOSURE_TOLERANCE)
-    return lam, converged
 
 
 @dataclass(frozen=True)
@@ -333,8 +393,8 @@ def assemble(params, q, lam0=None, search=True):
     """
     q = _checked_readings(q)
     start = level_start(params, q) if lam0 is None else lam0
-    lam, converged = solve_closure(params, q, start)
-    ok = converged & in_working_mode(params, lam, loop_terms(params, lam, q).jac_lam)
+    lam, converged, terms = _newton_closure(params, q, start)
+    ok = converged & in_working_mode(params, lam, terms.jac_lam)
     if search and not np.all(ok):
         flat_q, flat_lam = q.reshape(-1, 3), lam.reshape(-1, 3).copy()
         flat_ok = ok.reshape(-1).copy()
@@ -504,12 +564,16 @@ def closure_second_terms(terms):
     w_c = d^2 a_c / dlam_c^2; from them dJ[k, c]/dlam_m = 2 S[k, c] (S[k, m] uu[m, c] +
     delta_cm ew[k, c]) and dJ[k, c]/dq_m = 2 S[k, c] S[k, m] ru[m, c] (S = PAIR_SIGNS).
     """
-    g = terms.geometry
-    second = terms.leg_second
-    uu = np.einsum('...mx,...cx->...mc', terms.leg_dir, terms.leg_dir)
-    ru = np.einsum('mx,...cx->...mc', g.rail, terms.leg_dir)
-    ew = np.einsum('...kx,...cx->...kc', terms.pair_vec, second)
-    return uu, ru, ew
+    u = terms.leg_dir
+    return (_row_dots(u, u), _row_dots(terms.geometry.rail, u),
+            _row_dots(terms.pair_vec, terms.leg_second))
+
+
+def _row_dots(a, b):
+    """Return a_m . b_c (..., 3, 3) for rows a_m, b_c of (..., 3, 3) arrays (broadcast)."""
+    # Three broadcast products: for 3-vectors faster than einsum or matmul on small batches.
+    return (a[..., :, None, 0] * b[..., None, :, 0] + a[..., :, None, 1] * b[..., None, :, 1]
+            + a[..., :, None, 2] * b[..., None, :, 2])
 
 
 def closure_parameter_jacobian(params, terms):

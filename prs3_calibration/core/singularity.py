@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from prs3_calibration.core.kinematics import (
-    assemble, closure_second_terms, CLOSURE_TOLERANCE, forward_kinematics, geometry,
-    KinematicsError, loop_terms, PAIR_SIGNS)
+    closed, closure_second_terms, closure_step, CLOSURE_TOLERANCE, forward_kinematics,
+    geometry, in_working_mode, KinematicsError, loop_terms, newton_converged, PAIR_SIGNS)
 from prs3_calibration.core.readings import checked_release, full_readings, LOCKED_JOINTS
 
 #: Largest warm-start move of the leg angles (rad) still taken as the same fold.
@@ -36,25 +36,32 @@ WARM_START_MAX_MOVE = 0.1
 #: Largest locked-level step (m) over which a solved fold, with its first-order prediction,
 #: seeds a neighbouring release.
 NEIGHBOUR_RADIUS = 0.05
+#: A branch trace's longest step, in units of its `step` (scaled coordinates).
+MAX_STEP_FACTOR = 4.0
 #: _PREVIOUS[m]: the pair whose second leg is m (pair k joins legs k and k + 1 mod 3).
 _PREVIOUS = [2, 0, 1]
+#: _NEXT[k]: the second leg of pair k.
+_NEXT = [1, 2, 0]
 
 
 class NoSingularityError(KinematicsError):
     """No valid fold on the working branch for this release; the message says why."""
 
 
-def _cross(a, b):
-    """Return a x b over the last axis (np.cross's axis handling costs more than the maths)."""
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+def _closure_adjugate(jac):
+    """
+    Return (adj J (N, 3, 3), det J (N,)) of closure Jacobians df/dlam (N, 3, 3).
 
-
-def _adjugate(m):
-    """Return adj(m) for a batch of 3x3 matrices (exact also where m is singular)."""
-    c0, c1, c2 = m[..., :, 0], m[..., :, 1], m[..., :, 2]
-    return np.stack([_cross(c1, c2), _cross(c2, c0), _cross(c0, c1)], axis=-2)
+    Row k of df/dlam has two non-zero entries, a_k = J[k, k] and b_k = J[k, k + 1 mod 3]
+    (pair k joins legs k and k + 1), so both follow from six numbers (exact also where J is
+    singular): det J = a0 a1 a2 + b0 b1 b2.
+    """
+    a0, a1, a2 = jac[:, 0, 0], jac[:, 1, 1], jac[:, 2, 2]
+    b0, b1, b2 = jac[:, 0, 1], jac[:, 1, 2], jac[:, 2, 0]
+    adj = np.stack([a1 * a2, -b0 * a2, b0 * b1,
+                    b1 * b2, a0 * a2, -a0 * b1,
+                    -a1 * b2, b0 * b2, a0 * a1], axis=-1).reshape(-1, 3, 3)
+    return adj, a0 * a1 * a2 + b0 * b1 * b2
 
 
 def _fold_system(terms, released, locked_columns=False):
@@ -66,7 +73,7 @@ def _fold_system(terms, released, locked_columns=False):
     """
     rows = np.arange(released.size)
     jac = terms.jac_lam
-    adj = _adjugate(jac)
+    adj, det = _closure_adjugate(jac)
     uu, ru, ew = closure_second_terms(terms)
     weighted = np.swapaxes(adj, -1, -2) * PAIR_SIGNS       # [k, c] = adj[c, k] S[k, c]
     # sum_k sum_c weighted[k, c] S[k, m] x[m, c] = sum_c (S^T weighted)[m, c] x[m, c]
@@ -78,7 +85,7 @@ def _fold_system(terms, released, locked_columns=False):
     system[:, :3, 3] = terms.jac_q[rows, :, released]
     system[:, 3, :3] = ddet_dlam
     system[:, 3, 3] = ddet_dq[rows, released]
-    value = np.concatenate([terms.f, np.linalg.det(jac)[:, None]], axis=1)
+    value = np.concatenate([terms.f, det[:, None]], axis=1)
     if not locked_columns:
         return value, system
     locked = np.array(LOCKED_JOINTS)[released]
@@ -90,8 +97,8 @@ def _fold_system(terms, released, locked_columns=False):
 
 
 def _null_vectors(jac):
-    """Return unit (left w, right v) null vectors (N, 3) of nearly singular 3x3 matrices."""
-    adj = _adjugate(jac)
+    """Return unit (left w, right v) null vectors (N, 3) of nearly singular closure Jacobians."""
+    adj, _ = _closure_adjugate(jac)
     rows = np.arange(jac.shape[0])
     row = np.argmax(np.linalg.norm(adj, axis=2), axis=1)
     col = np.argmax(np.linalg.norm(adj, axis=1), axis=1)
@@ -167,12 +174,41 @@ def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12, sensitivit
     Newton system (at the fold to within the last step): a first-order predictor of the
     fold at nearby locked readings.
     """
+    solved = _fold_and_start_newton(params, released, q_locked, lam, q_rel, None, None,
+                                    max_iter, sensitivity)
+    return solved[:4] if sensitivity else solved[:3]
+
+
+def _fold_and_start_newton(params, released, q_locked, lam, q_rel, start_triples, start_lam,
+                           max_iter=12, sensitivity=False):
+    """
+    Return (lam, q_released, converged, slope, start_lam, start_ok): folds and release starts.
+
+    The fold system as :func:`_fold_newton` (`slope` None without `sensitivity`), and, when
+    `start_triples` (N, 3) m is given, Newton on the closure at the release starts from
+    `start_lam` (N, 3) rad in the same batched evaluations (kinematics.assemble without the
+    search: `start_ok` where the start closes in the working mode). Else start_lam and
+    start_ok are None.
+    """
     geom = geometry(params)
+    n = released.size
     lam, q_rel = lam.copy(), q_rel.copy()
-    done = np.zeros(released.size, dtype=bool)
+    done = np.zeros(n, dtype=bool)
+    previous = np.full(n, np.inf)
+    with_starts = start_triples is not None
+    if with_starts:
+        start_lam = np.array(start_lam, dtype=float)
+        start_done = np.zeros(n, dtype=bool)
+        start_previous = np.full(n, np.inf)
     for _ in range(max_iter):
         with np.errstate(all='ignore'):    # rows that diverged are NaN and stay marked so
-            terms = loop_terms(params, lam, full_readings(released, q_locked, q_rel), geom)
+            folds = full_readings(released, q_locked, q_rel)
+            if with_starts:
+                both = loop_terms(params, np.concatenate([lam, start_lam]),
+                                  np.concatenate([folds, start_triples]), geom)
+                terms, start_terms = _split_terms(both, n)
+            else:
+                terms = loop_terms(params, lam, folds, geom)
             value, system, *columns = _fold_system(terms, released, sensitivity)
             try:
                 step = np.linalg.solve(system, -value[..., None])[..., 0]
@@ -183,18 +219,55 @@ def _fold_newton(params, released, q_locked, lam, q_rel, max_iter=12, sensitivit
         step[~np.all(np.isfinite(step), axis=1)] = np.nan
         lam += step[:, :3]
         q_rel += step[:, 3]
-        done |= np.max(np.abs(step), axis=1) < 1e-14
-        if np.all(done | np.isnan(q_rel)):
+        size = np.max(np.abs(step), axis=1)
+        done |= newton_converged(size, previous)
+        previous = size
+        fold_finished = np.all(done | np.isnan(q_rel))
+        if with_starts:
+            start_finished = np.all(start_done)
+            if not start_finished:
+                start_step, start_size = _start_step(start_terms)
+                start_lam = np.where(start_done[:, None], start_lam, start_lam + start_step)
+                start_done |= (newton_converged(start_size, start_previous)
+                               | ~np.isfinite(start_size))
+                start_previous = start_size
+            if fold_finished and start_finished:
+                break
+        elif fold_finished:
             break
-    if not sensitivity:
-        return lam, q_rel, done
+    slope = None
+    if sensitivity:
+        with np.errstate(all='ignore'):
+            try:
+                slope = -np.linalg.solve(system, columns[0])
+            except np.linalg.LinAlgError:
+                slope = np.zeros((n, 4, 2))
+        slope[~np.all(np.isfinite(slope), axis=(1, 2))] = 0.0
+    if not with_starts:
+        return lam, q_rel, done, slope, None, None
+    if not start_finished:      # the starts moved after their last evaluation
+        start_terms = loop_terms(params, start_lam, start_triples, geom)
+    with np.errstate(invalid='ignore'):
+        start_ok = closed(start_terms) & in_working_mode(params, start_lam, start_terms.jac_lam)
+    return lam, q_rel, done, slope, start_lam, start_ok
+
+
+def _start_step(terms):
+    """Return the capped closure Newton step and its size at the release starts' `terms`."""
     with np.errstate(all='ignore'):
         try:
-            slope = -np.linalg.solve(system, columns[0])
+            return closure_step(terms)
         except np.linalg.LinAlgError:
-            slope = np.zeros((released.size, 4, 2))
-    slope[~np.all(np.isfinite(slope), axis=(1, 2))] = 0.0
-    return lam, q_rel, done, slope
+            nan = np.full(terms.f.shape[0], np.nan)
+            return np.zeros_like(terms.f), nan
+
+
+def _split_terms(terms, n):
+    """Return the LoopTerms of rows [:n] and [n:] of a stacked evaluation."""
+    fields = [f for f in terms.__dataclass_fields__ if f != 'geometry']
+    head = {f: getattr(terms, f)[:n] for f in fields}
+    tail = {f: getattr(terms, f)[n:] for f in fields}
+    return (type(terms)(terms.geometry, **head), type(terms)(terms.geometry, **tail))
 
 
 def _finish(params, released, q_locked, lam, q_rel, cold, start, start_lam, allow_invalid=False,
@@ -213,11 +286,13 @@ def _finish_checked(params, released, q_locked, lam, q_rel, cold, start, start_l
     w, v = _null_vectors(terms.jac_lam)
     f_rel = terms.jac_q[rows, :, released]
     w_f_rel = np.einsum('nk,nk->n', w, f_rel)
-    # Second derivative of q_i along the curve at the fold: q'' = -w^T f_lamlam[v, v] / w^T f_q.
-    _, _, ew = closure_second_terms(terms)
-    de = np.einsum('km,nmx,nm->nkx', PAIR_SIGNS, terms.leg_dir, v)
-    f_vv = 2.0 * np.einsum('nkx,nkx->nk', de, de) + 2.0 * np.einsum(
-        'km,nkm,nm->nk', PAIR_SIGNS, ew, v ** 2)
+    # Second derivative of q_i along the curve at the fold: q'' = -w^T f_lamlam[v, v] / w^T f_q,
+    # f_k = |e_k|^2 with e_k = S_k - S_(k+1): f_k[v, v] = 2 |de_k|^2 + 2 e_k . d2e_k.
+    moved = terms.leg_dir * v[:, :, None]                  # u_m v_m
+    second = terms.leg_second * (v ** 2)[:, :, None]       # w_m v_m^2
+    de = moved - moved[:, _NEXT]
+    f_vv = 2.0 * (np.einsum('nkx,nkx->nk', de, de)
+                  + np.einsum('nkx,nkx->nk', terms.pair_vec, second - second[:, _NEXT]))
     curvature = -np.einsum('nk,nk->n', w, f_vv) / w_f_rel
     in_box = np.all((lam > 0.0) & (lam < geom.lam_upper), axis=1)
     residual = np.max(np.abs(terms.f), axis=1)
@@ -284,8 +359,10 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
 
     `released` in {0, 1, 2}; `q_locked` the two locked readings (m) in increasing joint order;
     `start` the released joint's reading at the release (m; default: the mean of the locked
-    readings). Steps are in scaled coordinates (lam in rad, q_i / mean leg length). Returns a
-    :class:`Trace`; raises NoSingularityError when the branch leaves the working mode first.
+    readings). Steps are in scaled coordinates (lam in rad, q_i / mean leg length): the first
+    and longest are MAX_STEP_FACTOR `step`, halved where the corrector fails or strays and
+    lengthened again where it converges at once. Returns a :class:`Trace`; raises
+    NoSingularityError when the branch leaves the working mode first.
     """
     rel, locked = checked_release(released, q_locked)
     if rel.size != 1:
@@ -314,18 +391,20 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
     if t[3] <= 0.0:
         raise NoSingularityError('the released joint cannot extend from the release start')
     points = [y.copy()]
-    h = step
+    h = MAX_STEP_FACTOR * step    # the longest step first: halved where the corrector fails
     for _ in range(max_steps):
         predicted = y + h * t
-        y_new, converged = predicted.copy(), False
+        y_new, converged, previous = predicted.copy(), False, np.inf
         for iteration in range(8):
             f, jac = evaluate(y_new)
             system = np.vstack([jac, t])
             correction = np.linalg.solve(system, -np.append(f, t @ (y_new - predicted)))
             y_new += correction
-            if np.max(np.abs(correction)) < 1e-13:
+            size = np.max(np.abs(correction))
+            if newton_converged(size, previous):
                 converged = True
                 break
+            previous = size
         lam_ok = np.all((y_new[:3] > 0.0) & (y_new[:3] < geom.lam_upper))
         if not converged or np.linalg.norm(y_new - predicted) > 0.5 * h:
             h /= 2.0
@@ -335,7 +414,8 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
         if not lam_ok:
             raise NoSingularityError('the working branch leaves the working mode '
                                      '(0 < lam < lam_upper) before any fold')
-        f, jac = evaluate(y_new)
+        # The tangent from the corrector's last Jacobian, within one final Newton step
+        # (NEWTON_FINAL_STEP) of y_new: accurate far beyond what the step control needs.
         t_new = tangent(jac, t)
         points.append(y_new.copy())
         if t_new[3] <= 0.0:
@@ -345,8 +425,8 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
             return Trace(pts[:, :3], pts[:, 3] * scale, seed[:3], float(seed[3] * scale),
                          float(np.linalg.norm(y_new - y)), scale)
         y, t = y_new, t_new
-        if iteration <= 2:
-            h = min(4.0 * step, 1.5 * h)
+        if iteration <= 1:      # converged in two corrections: lengthen the step
+            h = min(MAX_STEP_FACTOR * step, 1.5 * h)
     raise NoSingularityError(f'no fold within {max_steps} tracing steps')
 
 
@@ -380,11 +460,12 @@ def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid
     if warm is not None:
         if warm.released.shape != (n,) or np.any(warm.released != released):
             raise ValueError('warm start must come from the same releases')
-        lam_w, q_w, ok = _fold_newton(params, released, q_locked, warm.lam, warm.q_star)
+        # The release must still start in the working mode for the fold to be met: the
+        # starts are solved in the same batched evaluations as the folds.
+        lam_w, q_w, ok, _, start_w, start_ok = _fold_and_start_newton(
+            params, released, q_locked, warm.lam, warm.q_star, start_triples, warm.start_lam)
         ok &= np.max(np.abs(lam_w - warm.lam), axis=1) < WARM_START_MAX_MOVE
         ok &= np.all((lam_w > 0.0) & (lam_w < geometry(params).lam_upper), axis=1)
-        # The release must still start in the working mode for the fold to be met.
-        start_w, start_ok = assemble(params, start_triples, lam0=warm.start_lam, search=False)
         ok &= start_ok & (np.max(np.abs(start_w - warm.start_lam), axis=1) < WARM_START_MAX_MOVE)
         lam[ok], q_rel[ok], start_lam[ok], cold = lam_w[ok], q_w[ok], start_w[ok], ~ok
     if warm is not None and not trace_failed:
@@ -404,7 +485,7 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
     Solve the folds of releases `todo` in place (lam, q_rel, start_lam), without warm starts.
 
     One release (the nearest its joint's locked-level centroid) is traced; the other joints
-    start from its image under the 3-fold symmetry (:func:`_image_origin`; traced too where
+    start from its image under the 3-fold symmetry (:func:`_image_origins`; traced too where
     that fails). Every release walks from its joint's origin in locked-level space in steps of
     at most NEIGHBOUR_RADIUS, all walks batched: at each step fold Newton starts from the
     first-order prediction of the fold (its sensitivity to the locked readings), and the
@@ -431,30 +512,40 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         for i in todo:
             trace(i)
         return
-    walkers, origins = [], {}
+    origins, walkers, anchors = {}, [], []
+
+    def trace_anchor(joint, rows):
+        """Trace the release of `rows` nearest their centroid that traces; it is the origin."""
+        order = np.argsort(np.linalg.norm(q_locked[rows] - q_locked[rows].mean(axis=0), axis=1))
+        anchor = next((int(rows[n]) for n in order if trace(rows[n])), None)
+        if anchor is not None:
+            origins[joint] = (q_locked[anchor], starts[anchor], lam[anchor], q_rel[anchor],
+                              start_lam[anchor])
+            anchors.append(anchor)
+
     for joint in range(3):
         rows = todo[released[todo] == joint]
-        if rows.size == 0:
-            continue
-        origin = _image_origin(params, joint, origins)
-        if origin is None:
-            order = np.argsort(np.linalg.norm(q_locked[rows] - q_locked[rows].mean(axis=0),
-                                              axis=1))
-            anchor = next((int(rows[n]) for n in order if trace(rows[n])), None)
-            if anchor is None:
-                continue
-            origin = (q_locked[anchor], starts[anchor], lam[anchor], q_rel[anchor],
-                      start_lam[anchor])
-            rows = rows[rows != anchor]
-        origins[joint] = origin
-        walkers.append(rows)
-    rows = np.concatenate(walkers) if walkers else np.zeros(0, dtype=int)
+        if rows.size and not origins:
+            trace_anchor(joint, rows)
+        if rows.size and origins:
+            walkers.append((joint, rows))
+    origins.update(_image_origins(params, [j for j, _ in walkers if j not in origins], origins))
+    for joint, rows in walkers:
+        if joint not in origins:    # no image of another joint's fold: trace one of its own
+            trace_anchor(joint, rows)
+    rows = [r for j, r in walkers if j in origins]
+    rows = np.setdiff1d(np.concatenate(rows) if rows else np.zeros(0, dtype=int), anchors)
     if rows.size == 0:
         return
+    joints = sorted(origins)
+    origin_slopes = _fold_newton(
+        params, np.array(joints), np.array([origins[j][0] for j in joints]),
+        np.array([origins[j][2] for j in joints]), np.array([origins[j][3] for j in joints]),
+        sensitivity=True)[3]
     locked, start, lam_w, q_w, start_w = (
         np.array([origins[j][f] for j in released[rows]], dtype=float) for f in range(5))
     # First-order predictor of each walker's fold (Newton then starts within O(step^2)).
-    slope_w = _fold_newton(params, released[rows], locked, lam_w, q_w, sensitivity=True)[3]
+    slope_w = origin_slopes[np.searchsorted(joints, released[rows])]
     walking = np.ones(rows.size, dtype=bool)
     arrived = np.zeros(rows.size, dtype=bool)
     while np.any(walking):
@@ -465,16 +556,15 @@ def _cold_folds(params, released, q_locked, starts, start_triples, todo, lam, q_
         next_locked = locked[n] + fraction[:, None] * gap
         next_start = start[n] + fraction * (starts[rows[n]] - start[n])
         predicted = np.einsum('nij,nj->ni', slope_w[n], next_locked - locked[n])
-        lam_n, q_n, ok, slope_n = _fold_newton(
-            params, released[rows[n]], next_locked, lam_w[n] + predicted[:, :3],
-            q_w[n] + predicted[:, 3], sensitivity=True)
-        # Continuity: Newton ends near the first-order prediction (within O(step^2)).
-        ok &= np.max(np.abs(lam_n - lam_w[n] - predicted[:, :3]), axis=1) < WARM_START_MAX_MOVE
-        ok &= np.all((lam_n > 0.0) & (lam_n < upper), axis=1)
         previous = full_readings(released[rows[n]], locked[n], start[n])
         triples = full_readings(released[rows[n]], next_locked, next_start)
         start_guess = _closure_predictor(params, start_w[n], previous, triples)
-        start_n, start_ok = assemble(params, triples, lam0=start_guess, search=False)
+        lam_n, q_n, ok, slope_n, start_n, start_ok = _fold_and_start_newton(
+            params, released[rows[n]], next_locked, lam_w[n] + predicted[:, :3],
+            q_w[n] + predicted[:, 3], triples, start_guess, sensitivity=True)
+        # Continuity: Newton ends near the first-order prediction (within O(step^2)).
+        ok &= np.max(np.abs(lam_n - lam_w[n] - predicted[:, :3]), axis=1) < WARM_START_MAX_MOVE
+        ok &= np.all((lam_n > 0.0) & (lam_n < upper), axis=1)
         ok &= start_ok & (np.max(np.abs(start_n - start_guess), axis=1) < WARM_START_MAX_MOVE)
         step = n[ok]
         locked[step], start[step] = next_locked[ok], next_start[ok]
@@ -502,36 +592,38 @@ def _closure_predictor(params, lam, q, q_next):
     return np.where(np.all(np.isfinite(step), axis=1, keepdims=True), lam + step, lam)
 
 
-def _image_origin(params, joint, origins):
+def _image_origins(params, joints, origins):
     """
-    Return a solved release of `joint` from another joint's, by the robot's 3-fold symmetry.
+    Return {joint: solved release} for `joints` from another joint's, by the 3-fold symmetry.
 
     For a symmetric robot, relabelling the branches m -> m + s (s = joint - source mod 3) maps
     a fold of the source joint's release onto a fold of `joint`'s; for a robot near symmetry
     that image seeds fold Newton like a warm start after a parameter change, under the same
-    checks. Returns (locked (2,), start, lam (3,), q, start_lam (3,)) or None (no source, or
-    the checks fail: the caller traces).
+    checks (all joints in one batch). A solved release is (locked (2,), start, lam (3,), q,
+    start_lam (3,)); joints whose image fails the checks (or with no source) are left out:
+    the caller traces them.
     """
-    if not origins:
-        return None
+    if not origins or not joints:
+        return {}
     source, (locked, start, lam, q, start_lam) = next(iter(origins.items()))
-    shift = (joint - source) % 3
+    shifts = [(joint - source) % 3 for joint in joints]
     one = np.array([source])
-    readings = np.roll(full_readings(one, locked[None, :], q)[0], shift)
-    start_triple = np.roll(full_readings(one, locked[None, :], start)[0], shift)
-    image_locked = readings[list(LOCKED_JOINTS[joint])]
-    seed_lam, seed_start_lam = np.roll(lam, shift), np.roll(start_lam, shift)
-    lam_n, q_n, ok = _fold_newton(params, np.array([joint]), image_locked[None, :],
-                                  seed_lam[None, :], readings[joint:joint + 1])
-    start_n, start_ok = assemble(params, start_triple[None, :], lam0=seed_start_lam[None, :],
-                                 search=False)
+    readings = np.array([np.roll(full_readings(one, locked[None, :], q)[0], s) for s in shifts])
+    start_triples = np.array([np.roll(full_readings(one, locked[None, :], start)[0], s)
+                              for s in shifts])
+    image_locked = np.array([r[list(LOCKED_JOINTS[j])] for r, j in zip(readings, joints)])
+    seed_lam = np.array([np.roll(lam, s) for s in shifts])
+    seed_start_lam = np.array([np.roll(start_lam, s) for s in shifts])
+    rows = np.arange(len(joints))
+    lam_n, q_n, ok, _, start_n, start_ok = _fold_and_start_newton(
+        params, np.array(joints), image_locked, seed_lam, readings[rows, joints], start_triples,
+        seed_start_lam)
     upper = geometry(params).lam_upper
-    ok = (ok[0] and start_ok[0] and np.all((lam_n[0] > 0.0) & (lam_n[0] < upper))
-          and np.max(np.abs(lam_n[0] - seed_lam)) < WARM_START_MAX_MOVE
-          and np.max(np.abs(start_n[0] - seed_start_lam)) < WARM_START_MAX_MOVE)
-    if not ok:
-        return None
-    return image_locked, start_triple[joint], lam_n[0], q_n[0], start_n[0]
+    ok &= (start_ok & np.all((lam_n > 0.0) & (lam_n < upper), axis=1)
+           & (np.max(np.abs(lam_n - seed_lam), axis=1) < WARM_START_MAX_MOVE)
+           & (np.max(np.abs(start_n - seed_start_lam), axis=1) < WARM_START_MAX_MOVE))
+    return {joint: (image_locked[n], start_triples[n, joint], lam_n[n], q_n[n], start_n[n])
+            for n, joint in enumerate(joints) if ok[n]}
 
 
 def _cold_fold(params, released, q_locked, start):
