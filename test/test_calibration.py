@@ -230,7 +230,7 @@ def test_load_references(tmp_path):
 
 
 def test_the_stopping_rule_leaves_the_fit_within_a_fraction_of_its_std(monkeypatch):
-    """LM stops at steps below STEP_FRACTION std: a fit run to the rounding floor agrees."""
+    """LM stops where the next step is below STEP_FRACTION std: a fit to the floor agrees."""
     import prs3_calibration.core.calibration as calibration_module
     true = perturbed(NOMINAL)
     candidates = fine_candidates('nominal')
@@ -243,6 +243,7 @@ def test_the_stopping_rule_leaves_the_fit_within_a_fraction_of_its_std(monkeypat
     monkeypatch.setattr(calibration_module, 'FLOOR_XTOL', 1e-15)
     tight = calibrate(readings, initial, fixed=['d01'], noise_std=1e-6)
     assert quick.success and tight.success
+    assert quick.solver_status == calibration_module.STEP_CONVERGED    # the fit's own test
     free = [PARAMETER_NAMES.index(n) for n in quick.free]
     difference = np.abs(quick.parameters.as_vector() - tight.parameters.as_vector())[free]
     assert np.all(difference <= bound * tight.std_dev[free]), difference / tight.std_dev[free]

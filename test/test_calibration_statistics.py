@@ -249,14 +249,15 @@ def test_all_parameters_fixed_is_a_clear_error(default_plan):
 
 
 def test_solver_statuses_are_said_in_the_package_words(plan):
-    sentences = {status: solver_message(status, 100) for status in (-1, 0, 1, 2, 3, 4)}
-    assert len(set(sentences.values())) == 6
+    sentences = {status: solver_message(status, 100) for status in (-1, 0, 1, 2, 3, 4, 5)}
+    assert len(set(sentences.values())) == 7
     for status, sentence in sentences.items():
         assert sentence.startswith('converged' if status > 0 else 'did not converge')
         for scipy_word in ('xtol', 'ftol', 'gtol', 'MINPACK', '`', 'termination'):
             assert scipy_word not in sentence
     assert '100 iterations' in sentences[0]
     assert 'parameter step' in sentences[3]
+    assert 'Gauss-Newton step' in sentences[5]      # the fit's own convergence test
     result = calibrate(readings_of(perturbed(NOMINAL), plan), NOMINAL, noise_std=NOISE)
     assert result.message == solver_message(result.solver_status, 100)
     stopped = calibrate(readings_of(perturbed(NOMINAL), plan), NOMINAL, max_iterations=1)

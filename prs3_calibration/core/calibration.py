@@ -36,7 +36,7 @@ from prs3_calibration.core.references import absolute_reference, D0_NAMES, gauge
 from prs3_calibration.core.references import HeightReference, PointReference
 from prs3_calibration.core.references import reference_row_count, reference_rows
 from prs3_calibration.core.singularity import solve_folds
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, OptimizeResult
 import scipy.stats
 
 #: Reading weight (m) used when the encoder noise is unknown; the covariance is then scaled
@@ -71,6 +71,9 @@ MAX_EXCLUDED_FRACTION = 0.25
 #: Default std (m) of the prior that holds the common height (mean d0) at the initial
 #: parameters' value when no absolute reference fixes it: their stated tolerance.
 DEFAULT_HEIGHT_PRIOR_STD = 1e-3
+#: Solver status of a fit ended by its own convergence test (_Problem.converged), beside
+#: scipy's least_squares statuses -1 .. 4.
+STEP_CONVERGED = 5
 
 
 class CalibrationError(ValueError):
@@ -127,9 +130,10 @@ class CalibrationResult:
 
 def solver_message(status, max_iterations=None):
     """
-    Return the package's sentence for a scipy least_squares `status` (-1 .. 4).
+    Return the package's sentence for a scipy least_squares `status` (-1 .. 4) or ours (5).
 
-    Statuses > 0 are convergence, 0 the evaluation limit, -1 an improper problem.
+    Statuses > 0 are convergence, 0 the evaluation limit, -1 an improper problem;
+    STEP_CONVERGED (5) is the fit's own test (:meth:`_Problem.converged`).
     """
     limit = f' ({max_iterations} iterations)' if max_iterations is not None else ''
     sentences = {
@@ -140,6 +144,8 @@ def solver_message(status, max_iterations=None):
         2: 'converged: the cost stopped decreasing (relative change below the tolerance)',
         3: 'converged: the parameter step fell below the tolerance',
         4: 'converged: both the cost change and the parameter step fell below the tolerance',
+        STEP_CONVERGED: 'converged: the next Gauss-Newton step is below '
+                        f"{STEP_FRACTION:g} of the parameters' standard deviation",
     }
     try:
         return sentences[int(status)]
@@ -237,11 +243,42 @@ class _Problem:
         if self.progress is not None:
             rms = float(np.sqrt(np.nanmean((self.folds.q_star - self.measured) ** 2)))
             self.progress(self.counter['iterations'], cost, rms)
+        if self.converged(residual, jac):
+            raise _Converged(np.array(x, dtype=float), residual, jac)
         return jac
+
+    def converged(self, residual, jac):
+        """
+        Return whether x is the fit: its Gauss-Newton step is below STEP_FRACTION of the std.
+
+        In the metric of the information matrix the full Gauss-Newton step from x has length
+        |J p| = |Q^T r| (J = QR), in units of the readings' precision; the parameters' std is
+        one such unit, scaled by sqrt(chi2 / dof) when the precision is estimated from the
+        fit (as here: the test must also hold when the stated precision is wrong). Rows of
+        readings with no fold (flat, zero Jacobian) do not count in chi2.
+        """
+        count = self.measured.size
+        usable = np.ones(residual.size, dtype=bool)
+        usable[:count] = self.folds.valid
+        dof = np.count_nonzero(usable) - jac.shape[1]
+        if dof <= 0 or not np.all(np.isfinite(jac)):
+            return False
+        chi2 = float(residual[usable] @ residual[usable])
+        q, _ = np.linalg.qr(jac[usable])
+        step = float(np.linalg.norm(q.T @ residual[usable]))
+        return step <= STEP_FRACTION * math.sqrt(chi2 / dof)
 
     @property
     def rows(self):
         return self.measured.size + len(self.priors) + reference_row_count(self.references)
+
+
+class _Converged(Exception):
+    """Raised from the Jacobian callback at a converged x (MINPACK has no stop callback)."""
+
+    def __init__(self, x, residual, jac):
+        super().__init__('converged')
+        self.x, self.residual, self.jac = x, residual, jac
 
 
 def observation_system(k, folds, measured, sigma, priors, references):
@@ -487,20 +524,28 @@ def _least_squares(problem, x0, max_iterations):
     Run one Levenberg-Marquardt fit of `problem` from x0.
 
     Fit coordinates are scaled by STEP_SCALE, so the first trust region (100 scale units)
-    lets Gauss-Newton take the few-millimetre steps from nominal at once. The fit ends when
-    the last step, in the metric of the information matrix, is below STEP_FRACTION of the
-    parameters' standard deviation: MINPACK stops when the predicted relative cost reduction
-    |J p|^2 / |r|^2 <= ftol, and |r|^2 = chi2 ~ dof at the minimum, so ftol =
-    STEP_FRACTION^2 / dof bounds |J p| by STEP_FRACTION sqrt(chi2 / dof) (the std unit, also
-    when the precision is estimated from the fit). xtol only ends fits at the rounding floor.
+    lets Gauss-Newton take the few-millimetre steps from nominal at once. The fit ends at
+    the first x whose next Gauss-Newton step, in the metric of the information matrix, is
+    below STEP_FRACTION of the parameters' standard deviation (:meth:`_Problem.converged`,
+    tested at each Jacobian evaluation: status STEP_CONVERGED). MINPACK's own ftol test says
+    nearly the same (predicted relative cost reduction |J p|^2 / |r|^2 <= ftol, |r|^2 = chi2 ~
+    dof at the minimum, so ftol = STEP_FRACTION^2 / dof), but only after a step was taken
+    and its cost compared, which at the rounding floor of the cost takes one to three more
+    fold solves. xtol only ends fits at the rounding floor (noise-free readings).
     """
     names = problem.model.parameter_names
     scale = np.array([STEP_SCALE[1] if names[i] in problem.model.angle_names else STEP_SCALE[0]
                       for i in np.argmax(problem.basis, axis=0)])
     dof = max(problem.rows - problem.basis.shape[1], 1)
-    return least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale=scale,
-                         ftol=max(STEP_FRACTION ** 2 / dof, 1e-15), xtol=FLOOR_XTOL, gtol=1e-15,
-                         max_nfev=2 * max_iterations)
+    try:
+        return least_squares(problem.fun, x0, jac=problem.jac, method='lm', x_scale=scale,
+                             ftol=max(STEP_FRACTION ** 2 / dof, 1e-15), xtol=FLOOR_XTOL,
+                             gtol=1e-15, max_nfev=2 * max_iterations)
+    except _Converged as stop:
+        return OptimizeResult(x=stop.x, fun=stop.residual, jac=stop.jac,
+                              cost=0.5 * float(stop.residual @ stop.residual),
+                              status=STEP_CONVERGED, success=True,
+                              message=solver_message(STEP_CONVERGED))
 
 
 class _Screen:
