@@ -36,6 +36,7 @@ from prs3_calibration.core.references import absolute_reference, D0_NAMES, gauge
 from prs3_calibration.core.references import HeightReference, PointReference
 from prs3_calibration.core.references import reference_row_count, reference_rows
 from prs3_calibration.core.singularity import solve_folds
+from prs3_calibration.core.threads import one_blas_thread
 from scipy.optimize import least_squares, OptimizeResult
 import scipy.stats
 
@@ -389,6 +390,7 @@ def _priors_in_gauge(priors, initial, gauge):
     return priors, gauge_representative(initial, reference=initial.replace(d01=value))
 
 
+@one_blas_thread
 def calibrate(readings, initial, fixed=(), priors=None, references=(), noise_std=None,
               progress=None, max_iterations=100, height_prior_std=DEFAULT_HEIGHT_PRIOR_STD,
               model='12'):

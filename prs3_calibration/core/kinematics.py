@@ -32,6 +32,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 from prs3_calibration.core.models import model_named
+from prs3_calibration.core.threads import one_blas_thread
 
 #: Leg pairs of the closure equations, in residual order.
 PAIRS = ((0, 1), (1, 2), (2, 0))
@@ -408,6 +409,7 @@ def assemble(params, q, lam0=None, search=True):
     return lam, ok
 
 
+@one_blas_thread
 def forward_kinematics(params, q, lam0=None):
     """
     Solve the FDS: the working-mode assembly at encoder readings `q` (m), shape (..., 3).

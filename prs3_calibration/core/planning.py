@@ -35,6 +35,7 @@ from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.readings import full_readings
 from prs3_calibration.core.references import gauge_held
 from prs3_calibration.core.singularity import solve_folds
+from prs3_calibration.core.threads import one_blas_thread
 
 #: Locked encoder levels (m) of the nominal robot's working space (docs/design.md section 6).
 LOCK_BAND = (0.22, 0.31)
@@ -117,6 +118,7 @@ def _replaced(folds, rows, other):
     return type(folds)(**fields)
 
 
+@one_blas_thread
 def candidate_configurations(params, band=CANDIDATE_BAND, step=CANDIDATE_STEP, variations=8,
                              seed=0):
     """
@@ -188,6 +190,7 @@ class Workspace:
     centroid_jacobian: np.ndarray = None
 
 
+@one_blas_thread
 def workspace(params, count=200, band=LOCK_BAND, seed=0, step=1e-7):
     """Return a :class:`Workspace` of `count` random configurations with readings in `band`."""
     rng = np.random.default_rng(seed)
@@ -292,6 +295,7 @@ def _pose_weights(space, free):
     return weight(pj), weight(relative), weight(rj)
 
 
+@one_blas_thread
 def predict_accuracy(plan, params, noise_std, fixed=(), priors=None, references=(),
                      space=None, model=None):
     """
@@ -329,6 +333,7 @@ def _in_model(params, model):
     return params if model is None else model_named(model).embed(params)
 
 
+@one_blas_thread
 def optimal_plan(params, count, noise_std=1e-6, fixed=('d01',), priors=None, references=(),
                  candidates=None, criterion='pose', space=None, max_exchange_passes=10,
                  model=None, progress=None):

@@ -42,6 +42,7 @@ import numpy as np
 from prs3_calibration.core.kinematics import assemble, euler_tilt, forward_kinematics
 from prs3_calibration.core.kinematics import inverse_kinematics_masked, platform_pose
 from prs3_calibration.core.planning import LOCK_BAND
+from prs3_calibration.core.threads import one_blas_thread
 from scipy.spatial.transform import Rotation
 
 
@@ -176,6 +177,7 @@ def _triangle_angle(predicted_joints, true_joints, rotation):
     return rotation_angle(moved @ np.swapaxes(joint_triangle_frame(true_joints), -1, -2))
 
 
+@one_blas_thread
 def pose_error(model, truth, count=300, band=LOCK_BAND, seed=0):
     """
     Return the :class:`PoseError` of the parameters `model` on the robot `truth`.

@@ -30,6 +30,7 @@ from prs3_calibration.core.kinematics import (
     closed, closure_second_terms, closure_step, CLOSURE_TOLERANCE, forward_kinematics,
     geometry, in_working_mode, KinematicsError, loop_terms, newton_converged, PAIR_SIGNS)
 from prs3_calibration.core.readings import checked_release, full_readings, LOCKED_JOINTS
+from prs3_calibration.core.threads import one_blas_thread
 
 #: Largest warm-start move of the leg angles (rad) still taken as the same fold.
 WARM_START_MAX_MOVE = 0.1
@@ -353,6 +354,7 @@ def _assemble_start(params, released, q_locked, start):
                                  f'the working mode: {error}') from None
 
 
+@one_blas_thread
 def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4000):
     """
     Trace the working branch of a release up to its first fold (pseudo-arclength).
@@ -430,6 +432,7 @@ def trace_release(params, released, q_locked, start=None, step=0.05, max_steps=4
     raise NoSingularityError(f'no fold within {max_steps} tracing steps')
 
 
+@one_blas_thread
 def solve_folds(params, released, q_locked, warm=None, start=None, allow_invalid=False,
                 seed_neighbours=True, trace_failed=True):
     """

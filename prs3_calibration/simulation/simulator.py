@@ -68,6 +68,7 @@ from numpy.polynomial import chebyshev
 from prs3_calibration.core.kinematics import (
     forward_kinematics, geometry, KinematicsError, loop_terms, PAIR_SIGNS)
 from prs3_calibration.core.readings import checked_release, LOCKED_JOINTS
+from prs3_calibration.core.threads import one_blas_thread
 from scipy.fft import dct
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
@@ -641,6 +642,7 @@ def _checked_release(released, q_locked, start, physics):
     return released, q_locked, start
 
 
+@one_blas_thread
 def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resolution=0.0,
                      encoder_noise_std=0.0, seed=None, start=None, **physics):
     """
