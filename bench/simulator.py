@@ -114,7 +114,7 @@ def run_node(processes, node, namespace, simulated, workers, subscribe, max_rate
         subscriptions.append(node.create_subscription(
             JointState, f'{namespace}/{JOINT_STATES_TOPIC}',
             lambda m: stamps.append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec),
-            joint_states_qos(5000)))
+            joint_states_qos()))
     process = processes.start(
         'driver_sim', '--ros-args', '-r', f'__ns:={namespace}',
         '-p', f'robot_file:={ROBOT_FILE}', '-p', f'plan_file:={PLAN_FILE}',

@@ -8,9 +8,6 @@
     joint_names: [joint_0, joint_1, joint_2]
     # Output topic for prs3_calibration_msgs/SingularReading (relative: namespaces apply).
     output_topic: singular_readings
-    # Depth of the reliable joint_states subscription: seconds of a 1-3 kHz stream, so a
-    # detector starved of CPU for a while loses no sample (a lost sample aborts a release).
-    queue_depth: 20000
     # single_threaded (rclpy's default, sustains ~3 kHz here) or events (rclpy's experimental
     # events executor in Jazzy, ~4x less CPU per message: for streams much faster than 1 kHz).
     executor: single_threaded

@@ -84,6 +84,21 @@ def test_the_sample_count_already_counts_a_run_when_it_is_yielded():
     assert seen == [('samples', 3), ('event', 3)]
 
 
+def test_samples_given_back_are_handed_out_again_with_the_same_numbers_and_events():
+    # A publish refused midway (a full writer history): the run's unpublished tail goes back.
+    schedule = SampleSchedule(1000.0, 0)
+    schedule.append(block(4, events=[(4, 'end')]))
+    schedule.append(block(2, start=100.0))
+    taken = schedule.take(10, lambda: None)
+    assert next(taken)[3] == 0 and schedule.sample_count == 4
+    schedule.give_back(3)               # sample 0 was published, 1-3 were not
+    assert schedule.sample_count == 1 == schedule.queued_end() - 5
+    assert drain(schedule, 10) == [('samples', [1.0, 2.0, 3.0], 1), ('event', 'end'),
+                                   ('samples', [100.0, 101.0], 4)]
+    with pytest.raises(ValueError, match='cannot give back 1 samples'):
+        schedule.give_back(1)           # nothing pending: no run to give back
+
+
 def test_pacing_hands_out_samples_at_the_rate_and_says_how_long_to_wait():
     schedule = SampleSchedule(1000.0, 0)
     schedule.set_pacing(500.0, now=10.0)

@@ -44,7 +44,7 @@ MESSAGE_REJECTION_KINDS = {
 }
 
 #: Detector node parameters that do not concern detection (transport and threading).
-NODE_ONLY_PARAMETERS = ('output_topic', 'queue_depth', 'executor')
+NODE_ONLY_PARAMETERS = ('output_topic', 'executor')
 
 
 def _detector_parameter_names():
@@ -193,7 +193,7 @@ def detector_settings_from_yaml(path):
     Return (joint_names, settings) from a detector node parameter file (detector.yaml layout).
 
     The file holds one node entry (``/**/detector:`` or ``detector:``) with ``ros__parameters``;
-    node-only parameters (output topic, queue, executor) are ignored; an unknown parameter, a
+    node-only parameters (output topic, executor) are ignored; an unknown parameter, a
     non-numeric value or a file that is not such YAML raises ValueError naming it.
     """
     try:

@@ -20,7 +20,10 @@ message's joint names onto the configured order, converts header stamps, never a
 seconds and feeds the :class:`~prs3_calibration.detection.detector.SingularityDetector`): it
 publishes each reading on ``output_topic`` (default ``singular_readings``, relative so namespaces
 and remapping apply). Bad messages are dropped, counted and logged once per kind; the node never
-dies on input.
+dies on input. The joint_states subscription is reliable and KEEP_ALL
+(:func:`~prs3_calibration.ros.interface.joint_states_qos`): when the node falls behind, its full
+queue makes a KEEP_ALL publisher (driver_sim) wait instead of losing samples; samples a
+KEEP_LAST publisher overwrites show up as a gap in the stamps, which the detector logs.
 """
 
 import sys
@@ -29,8 +32,8 @@ from builtin_interfaces.msg import Time
 from prs3_calibration.detection.stream import checked_joint_names, JointStateStream
 from prs3_calibration.detection.stream import MESSAGE_REJECTION_KINDS
 from prs3_calibration.ros.interface import (
-    DEFAULT_JOINT_NAMES, JOINT_STATES_DEPTH, joint_states_qos, JOINT_STATES_TOPIC, READINGS_QOS,
-    READINGS_TOPIC, take_pending)
+    DEFAULT_JOINT_NAMES, joint_states_qos, JOINT_STATES_TOPIC, READINGS_QOS, READINGS_TOPIC,
+    take_pending)
 from prs3_calibration.ros.parameters import (
     declare_parameters, integer, number, one_of, ParameterError, ParameterSpec)
 from prs3_calibration.ros.runner import run_node
@@ -118,9 +121,6 @@ NODE_PARAMETERS = (
                   "default) or 'events' (rclpy's experimental events executor, ~4x less CPU "
                   'per message; for streams well above 1 kHz).', one_of(*EXECUTOR_KINDS),
                   static_type=Parameter.Type.STRING),
-    ParameterSpec('queue_depth', JOINT_STATES_DEPTH, 'Depth of the reliable joint_states '
-                  'subscription queue (integer >= 1).', integer(1),
-                  static_type=Parameter.Type.INTEGER),
 )
 #: Every parameter of the node, in declaration order.
 PARAMETERS = NODE_PARAMETERS + DETECTOR_PARAMETERS
@@ -136,7 +136,6 @@ class DetectorNode(Node):
         self.joint_names = values['joint_names']
         output_topic = values['output_topic']
         self.executor_kind = values['executor']
-        queue_depth = values['queue_depth']
         try:
             self.stream = JointStateStream(self.joint_names, on_reject=self._log_rejection,
                                            **settings)
@@ -150,7 +149,7 @@ class DetectorNode(Node):
         self.readings_published = 0
         self._publisher = self.create_publisher(SingularReading, output_topic, READINGS_QOS)
         self._subscription = self.create_subscription(
-            JointState, JOINT_STATES_TOPIC, self._on_joint_state, joint_states_qos(queue_depth))
+            JointState, JOINT_STATES_TOPIC, self._on_joint_state, joint_states_qos())
         self.get_logger().info(
             f'detecting singular readings of joints {self.joint_names} on '
             f'{self._subscription.topic_name} -> {self._publisher.topic_name} '

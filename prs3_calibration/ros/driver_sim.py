@@ -24,9 +24,14 @@ Clock: sample n of the node's life is stamped start + n / rate_hz (start = ROS t
 start-up), so stamps are strictly increasing and exactly 1 / rate_hz apart. While a plan runs
 the node publishes ``time_scale`` simulated seconds per wall second (0: as fast as
 ``max_publish_rate``, which caps every time_scale: reliable DDS acknowledgements only arrive
-with heartbeats, seconds apart, so they cannot pace the stream, and a subscriber slower than
-that rate would lose samples from its queue); while idle it runs in real time. Releases are
-simulated ``workers`` processes ahead, so publishing never waits for the physics.
+with heartbeats, seconds apart, so they cannot pace the stream); while idle it runs in real
+time. Releases are simulated ``workers`` processes ahead, so publishing never waits for the
+physics. ``joint_states`` is reliable and KEEP_ALL
+(:func:`~prs3_calibration.ros.interface.joint_states_qos`): when a KEEP_ALL subscriber (the
+detector) falls behind and its queue is full, ``publish`` blocks, then fails, and the node
+publishes that sample again later, at the set pace from then on, instead of losing it: the
+simulated robot waits for its slowest reader (a real robot's driver would not). Each wait is
+counted and reported with the plan.
 
 A plan (``plan_file``) runs at start-up when ``auto_start`` is true (after ``start_delay``
 wall seconds, and once ``min_subscribers`` subscriptions to ``joint_states`` are matched) or on
@@ -65,6 +70,7 @@ from prs3_calibration.simulation.plan_run import simulate_plan
 from prs3_calibration.simulation.schedule import Block, samples_per_second, SampleSchedule
 from prs3_calibration.simulation.simulator import (
     encoder_readings, ReleasePhysics, simulate_release)
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -83,6 +89,12 @@ WAIT_HOLD_SEC = 0.01
 MAX_DAMPING = 1000.0
 #: How often a worker checks that its node is still there, seconds.
 WORKER_WATCH_SEC = 0.2
+#: rclpy's error for a publish the middleware refused: with the KEEP_ALL joint_states writer,
+#: its history full of samples a reader has not acknowledged (Fast DDS waits up to the
+#: reliability max_blocking_time, 100 ms, first).
+PublishRefused = rclpy_implementation.RCLError
+#: Shortest interval between two log lines about waiting for a slow reader, seconds.
+WAIT_LOG_INTERVAL_SEC = 5.0
 
 
 #: The ReleasePhysics fields the node sets from its parameters (the rest keep their defaults).
@@ -252,6 +264,10 @@ class DriverSimNode(Node):
         self.service = self.create_service(Trigger, RUN_PLAN_SERVICE, self._on_run_plan)
         self.message = JointState()
         self.message.name = list(s.joint_names)
+        self.pace_scale = 1.0
+        self.refusals = 0             # publishes refused by a full writer history (slow reader)
+        self.refused_sec = 0.0        # wall seconds spent in refused publishes
+        self._last_wait_log = -math.inf
         self._set_pacing(1.0)
         self.get_logger().info(
             f'simulating robot {s.robot_file} at {s.rate_hz:g} Hz on '
@@ -302,12 +318,14 @@ class DriverSimNode(Node):
             wait_hold=WAIT_HOLD_SEC if s.time_scale > 0.0 else 0.0,
             **{name: getattr(s.physics, name) for name in NODE_PHYSICS})
         self.plan_summary = {'outcomes': {}, 'first_sample': self.schedule.sample_count,
-                             'wall_start': time.monotonic()}
+                             'wall_start': time.monotonic(), 'refusals': self.refusals,
+                             'refused_sec': self.refused_sec}
         self.get_logger().info(f'plan started: {len(s.plan)} releases from {s.plan_file}')
         self._set_pacing(s.time_scale)
 
     def _set_pacing(self, scale):
         """Pace samples at `scale` simulated seconds per wall second (0: fastest allowed)."""
+        self.pace_scale = scale
         per_second = samples_per_second(scale, self.settings.rate_hz,
                                         self.settings.max_publish_rate)
         self.schedule.set_pacing(per_second, time.monotonic())
@@ -391,6 +409,9 @@ class DriverSimNode(Node):
         kind = event['event']
         if kind == 'plan_complete':
             event['wall_sec'] = time.monotonic() - self.plan_summary['wall_start']
+            # Waits for a slow reader during the plan (the stream slowed, nothing was lost).
+            event['publish_waits'] = self.refusals - self.plan_summary['refusals']
+            event['publish_wait_sec'] = self.refused_sec - self.plan_summary['refused_sec']
             # The plan's last sample.
             event['stamp'] = self.schedule.seconds(self.schedule.sample_count - 1)
             self._set_pacing(1.0)      # back to real time while idle
@@ -407,10 +428,12 @@ class DriverSimNode(Node):
         else:
             ratio = event['simulated_sec'] / max(event['wall_sec'], 1e-9)
             aborted = f'; ABORTED: {event["error"]}' if 'error' in event else ''
+            waited = (f'; waited {event["publish_waits"]} times ({event["publish_wait_sec"]:.1f}'
+                      ' s) for a slow joint_states reader' if event['publish_waits'] else '')
             self.get_logger().info(
                 f'plan complete: {event["count"]} releases, outcomes {event["outcomes"]}, '
                 f'{event["simulated_sec"]:.2f} s simulated in {event["wall_sec"]:.2f} s wall '
-                f'({ratio:.1f}x real time){aborted}')
+                f'({ratio:.1f}x real time){waited}{aborted}')
 
     def publish_due(self):
         """Publish up to BURST due samples; return the wall seconds until more are due."""
@@ -418,14 +441,24 @@ class DriverSimNode(Node):
         for item in self.schedule.take(min(budget, BURST), self._next_block):
             if item[0] == 'event':
                 self._announce(item[1])
-            else:
-                self._publish_samples(*item[1:])
+                continue
+            unpublished = self._publish_samples(*item[1:])
+            if unpublished:
+                # A reader is behind: hand these samples out again, and resume at the set
+                # pace from now on (no burst to catch up with the wall clock).
+                self.schedule.give_back(unpublished)
+                self._set_pacing(self.pace_scale)
+                return 0.0
         if self.schedule.starved:
             return MAX_SPIN_SEC / 2      # waiting for the worker
         return wait
 
     def _publish_samples(self, q, velocity, first):
-        """Publish samples numbered from `first` (finite: checked when queued)."""
+        """
+        Publish samples numbered from `first` (finite: checked when queued).
+
+        Return how many were not published, from the first refused one on (0: all were).
+        """
         msg = self.message
         stamp = msg.header.stamp
         publish = self.joint_publisher.publish
@@ -434,7 +467,25 @@ class DriverSimNode(Node):
             stamp.sec, stamp.nanosec = divmod(stamp_ns(count), 1_000_000_000)
             msg.position = position
             msg.velocity = speed
-            publish(msg)
+            started = time.monotonic()
+            try:
+                publish(msg)
+            except PublishRefused as error:
+                self._refused(error, time.monotonic() - started)
+                return len(q) - (count - first)
+        return 0
+
+    def _refused(self, error, blocked_sec):
+        """Count a publish the middleware refused (a full history), log it now and then."""
+        self.refusals += 1
+        self.refused_sec += blocked_sec
+        now = time.monotonic()
+        if now - self._last_wait_log >= WAIT_LOG_INTERVAL_SEC:
+            self._last_wait_log = now
+            detail = str(error).split(',')[0]
+            self.get_logger().info(
+                f'joint_states: a reader is behind (publish refused after {blocked_sec:.2f} s: '
+                f'{detail}); waiting for it, nothing is lost ({self.refusals} waits so far)')
 
     def step(self, executor):
         """Publish what is due, serve callbacks, and sleep until the next sample is due."""

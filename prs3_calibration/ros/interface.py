@@ -36,15 +36,21 @@ from prs3_calibration_msgs.msg import KinematicParameters as KinematicParameters
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-#: joint_states: reliable, deep (10 s of a 2 kHz stream), so a reader starved of CPU for
-#: seconds still receives every sample (a lost sample aborts a release).
-JOINT_STATES_DEPTH = 20000
 
+def joint_states_qos():
+    """
+    Return the QoS of ``joint_states``: reliable and KEEP_ALL, publishers and subscribers.
 
-def joint_states_qos(depth=JOINT_STATES_DEPTH):
-    """Return the reliable KEEP_LAST QoS of ``joint_states`` with history `depth`."""
-    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
-                      history=HistoryPolicy.KEEP_LAST)
+    No sample is lost to a slow reader, and memory stays bounded: a reader's queue is bounded
+    by the middleware's resource limits (Fast DDS: 5000 samples, 2.5 s of the demo's 2 kHz
+    stream; a KEEP_LAST depth beyond that is not honoured). A full reader refuses new samples
+    without acknowledging them; a KEEP_ALL writer (driver_sim) keeps what is unacknowledged
+    (as many samples at most) and blocks in ``publish`` until the readers have room, so the
+    stream slows to the slowest reader's pace. A KEEP_LAST writer (a real robot's driver,
+    which must not wait) overwrites instead: the detector then sees a gap in the stamps and
+    logs it.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 #: driver_sim/events: reliable and transient local, the last 1000 events kept, so a reader

@@ -144,3 +144,17 @@ class SampleSchedule:
             self.sample_count = first + (stop - run.start)
             budget -= stop - run.start
             yield 'samples', block.q[run], block.velocity[run], first
+
+    def give_back(self, count):
+        """
+        Return the last `count` samples of the run just taken to the queue, to hand out again.
+
+        Called instead of taking more (the iteration of :meth:`take` is abandoned): the run
+        came from the first pending block, whose events after the run are still pending.
+        """
+        block = self.pending[0] if self.pending else None
+        if count < 0 or block is None or count > block.offset:
+            raise ValueError(f'cannot give back {count} samples: the last run came from a '
+                             f'block with {0 if block is None else block.offset} handed out')
+        block.offset -= count
+        self.sample_count -= count
