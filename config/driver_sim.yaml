@@ -40,10 +40,10 @@
     move_speed: 0.2
     # Simulated seconds per wall second while a plan runs (0 = as fast as max_publish_rate
     # allows); idle holding is published in real time. max_publish_rate caps the messages per
-    # wall second whatever time_scale asks, and every subscriber must keep up with it: DDS
-    # cannot slow the publisher down, and a reader that falls behind loses samples. An rclpy
-    # subscriber spinning one callback per spin_once takes about 4000 messages/s on a 2-core
-    # machine; the node itself publishes > 30000/s (python -m bench.simulator).
+    # wall second whatever time_scale asks. joint_states is reliable and KEEP_ALL: a reader
+    # that falls behind fills its queue and the node then waits for it (logged, counted in
+    # plan_complete) instead of losing samples, so the stream runs at the slowest reader's
+    # pace. The node itself publishes > 30000/s (python -m bench.simulator).
     time_scale: 1.0
     max_publish_rate: 3000.0
     # Encoder noise seed (-1: a fresh seed at every start).

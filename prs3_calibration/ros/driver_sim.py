@@ -23,10 +23,9 @@ velocity in m/s (noiseless, from the model), names ``joint_names``.
 Clock: sample n of the node's life is stamped start + n / rate_hz (start = ROS time at
 start-up), so stamps are strictly increasing and exactly 1 / rate_hz apart. While a plan runs
 the node publishes ``time_scale`` simulated seconds per wall second (0: as fast as
-``max_publish_rate``, which caps every time_scale: reliable DDS acknowledgements only arrive
-with heartbeats, seconds apart, so they cannot pace the stream); while idle it runs in real
-time. Releases are simulated ``workers`` processes ahead, so publishing never waits for the
-physics. ``joint_states`` is reliable and KEEP_ALL
+``max_publish_rate``, which caps every time_scale); while idle it runs in real time.
+Releases are simulated ``workers`` processes ahead, so publishing never waits for the physics.
+``joint_states`` is reliable and KEEP_ALL
 (:func:`~prs3_calibration.ros.interface.joint_states_qos`): when a KEEP_ALL subscriber (the
 detector) falls behind and its queue is full, ``publish`` blocks, then fails, and the node
 publishes that sample again later, at the set pace from then on, instead of losing it: the
@@ -188,7 +187,7 @@ PARAMETERS = (
                   '0 = as fast as max_publish_rate allows).',
                   number(0.0, unit='simulated s per s')),
     ParameterSpec('max_publish_rate', 3000.0, 'Most joint_states messages per wall second, '
-                  'whatever time_scale asks (> 0; subscribers must keep up with it).',
+                  'whatever time_scale asks (> 0; a slower reader makes the node wait).',
                   number(above=0.0, unit='messages/s')),
     ParameterSpec('auto_start', False, 'Run the plan once at start-up.', boolean()),
     ParameterSpec('start_delay', 1.0, 'Wall seconds before an auto_start plan begins (>= 0; '
