@@ -224,8 +224,11 @@ def run_nodes(args, files, domain, models):
               'the plan to complete')
         complete = collector.plan_complete
         passed = complete['outcomes'].get('passed_fold', 0)
+        waits = complete.get('publish_waits', 0)
         _say(f'plan complete: outcomes {complete["outcomes"]}, '
-             f'{complete["simulated_sec"]:.1f} s simulated in {complete["wall_sec"]:.1f} s')
+             f'{complete["simulated_sec"]:.1f} s simulated in {complete["wall_sec"]:.1f} s'
+             + (f'; driver_sim waited {waits} times ({complete["publish_wait_sec"]:.1f} s) '
+                'for the detector to catch up' if waits else ''))
         _wait_for_readings(session, nodes, collector, passed)
         if collector.readings < passed:
             _say(f'WARNING: {collector.readings} readings stored for {passed} releases '
