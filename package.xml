@@ -26,7 +26,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
+  <!-- threadpoolctl (optional, pip): one BLAS thread for the core; rosdep has no key. -->
   <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>ament_copyright</test_depend>

@@ -21,11 +21,22 @@ by bench.calibration_speed: a 48-reading calibration takes 1.7x the CPU time wit
 default two threads on two cores, a 1000-reading one 3x, for no wall-time gain). The public
 entry points that do such work run under :func:`one_blas_thread`; the caller's setting is
 restored when they return.
+
+threadpoolctl is optional: results are the same without it, only slower where BLAS threads
+compete (the bootstrap installs it; ROS has no rosdep key for it, so package.xml cannot
+declare it: ``pip install threadpoolctl`` on a ROS install). :data:`LIMITS_THREADS` says
+whether it is in use.
 """
 
 from functools import lru_cache, wraps
 
-from threadpoolctl import ThreadpoolController
+try:
+    from threadpoolctl import ThreadpoolController
+except ImportError:         # optional: see the module docstring
+    ThreadpoolController = None
+
+#: Whether the core's entry points run with one BLAS thread (threadpoolctl is installed).
+LIMITS_THREADS = ThreadpoolController is not None
 
 
 @lru_cache(maxsize=1)
@@ -36,6 +47,9 @@ def _controller():
 
 def one_blas_thread(function):
     """Decorate `function` to run with one BLAS thread (threadpoolctl), restored after."""
+    if not LIMITS_THREADS:
+        return function
+
     @wraps(function)
     def limited(*args, **kwargs):
         with _controller().limit(limits=1, user_api='blas'):
