@@ -19,8 +19,13 @@ from prs3_calibration import calibrate, solve_folds
 from prs3_calibration.core.planning import optimal_plan
 from prs3_calibration.core.threads import LIMITS_THREADS, one_blas_thread
 from prs3_calibration.simulation.simulator import simulate_release
+import pytest
 import scipy.linalg  # noqa: F401  (loads scipy's own BLAS, which must be limited too)
-from threadpoolctl import threadpool_info
+
+# The bootstrap installs threadpoolctl; a ROS install may not have it (it is optional).
+threadpoolctl = pytest.importorskip(
+    'threadpoolctl', reason='threadpoolctl is not installed (optional): BLAS threads NOT limited')
+threadpool_info = threadpoolctl.threadpool_info
 
 
 def blas_threads():
