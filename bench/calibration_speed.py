@@ -41,6 +41,7 @@ from bench.calibration import PaperPipeline, PERTURBATION, readings_of
 import numpy as np
 from prs3_calibration import calibrate, KinematicParameters, paper_plan, Plan, solve_folds
 import prs3_calibration.core.calibration as calibration_module
+from prs3_calibration.core.calibration import UNPRODUCIBLE_RESIDUAL
 import prs3_calibration.core.kinematics as kinematics
 from prs3_calibration.core.planning import (
     candidate_configurations, LOCK_BAND, optimal_plan, workspace)
@@ -121,14 +122,18 @@ def plain_trf(readings, initial):
         k = k0.copy()
         k[free] = x
         state['folds'] = solve_folds(KinematicParameters.from_vector(k), released, q_locked,
-                                     warm=state['folds'])
+                                     warm=state['folds'], allow_invalid=True)
         return state['folds']
 
+    # A trial step can leave a release without a fold (its start outside the working mode):
+    # a large flat residual there, as in calibrate(), so that trf steps back.
     def fun(x):
-        return (folds_at(x).q_star - measured) / NOISE
+        folds = folds_at(x)
+        return np.where(folds.valid, folds.q_star - measured, UNPRODUCIBLE_RESIDUAL) / NOISE
 
     def jac(x):
-        return folds_at(x).dq_dk[:, free] / NOISE
+        folds = folds_at(x)
+        return np.where(folds.valid[:, None], folds.dq_dk[:, free], 0.0) / NOISE
 
     return least_squares(fun, k0[free], jac=jac, method='trf', x_scale='jac')
 
