@@ -77,9 +77,9 @@ def test_every_wired_node_has_its_executable_and_parameter_file():
 
 def test_ros_arguments_follow_the_wiring():
     detector = next(node for node in wiring.DEMO_SYSTEM if node.name == 'detector')
-    arguments = wiring.ros_arguments(detector, '/p/detector.yaml', {'queue_depth': 5})
+    arguments = wiring.ros_arguments(detector, '/p/detector.yaml', {'max_gap': 0.1})
     assert arguments == ['--ros-args', '-r', '__node:=detector', '--params-file',
-                         '/p/detector.yaml', '-p', 'executor:=events', '-p', 'queue_depth:=5']
+                         '/p/detector.yaml', '-p', 'executor:=events', '-p', 'max_gap:=0.1']
 
 
 def test_setup_installs_the_launch_files():

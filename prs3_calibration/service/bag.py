@@ -73,9 +73,10 @@ uint32 nanosec
 JOINT_STATE_TYPE_HASH = 'RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e'
 #: rmw's "infinite" duration as rosbag2 writes it.
 _INFINITE = {'sec': 9223372036, 'nsec': 854775807}
-#: The QoS the simulated driver offers on joint_states (reliable, volatile, keep last).
+#: The QoS the simulated driver offers on joint_states (reliable, volatile, keep all: the
+#: driver waits for a slow reader; docs/design.md section 7).
 OFFERED_QOS = [{
-    'history': 'keep_last', 'depth': 20000, 'reliability': 'reliable',
+    'history': 'keep_all', 'depth': 0, 'reliability': 'reliable',
     'durability': 'volatile', 'deadline': dict(_INFINITE), 'lifespan': dict(_INFINITE),
     'liveliness': 'automatic', 'liveliness_lease_duration': dict(_INFINITE),
     'avoid_ros_namespace_conventions': False}]
