@@ -730,6 +730,10 @@ def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resol
         state[:, t >= end_time] = motion.solution(duration)[:, None]
     speed = np.where((t > release_time) & (t < end_time), state[1], 0.0)
     y = curve.project(state[0], series.evaluate(series.y, state[0]))
+    # At rest at the start (sigma 0) the samples are the start itself, bit for bit: Newton's
+    # projection lands within rounding of it, and (start / scale) * scale need not be start.
+    at_start = state[0] == 0.0
+    y[at_start] = y0
     sample_data = curve.derivatives(y)
     terms = sample_data['terms']
     residual = np.max(np.abs(terms.f), axis=-1)
@@ -738,6 +742,7 @@ def simulate_release(robot, released, q_locked, *, rate_hz=1000.0, encoder_resol
                               f'{residual.max():.3g} m^2)')
     mass, _, potential, _, _, slope, _ = _mechanics(curve, physics, sample_data)
     q_true = curve.readings(y)
+    q_true[at_start, released] = start
     velocity = np.zeros_like(q_true)
     velocity[:, released] = slope * speed
     q = encoder_readings(q_true, encoder_resolution, encoder_noise_std,
