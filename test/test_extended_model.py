@@ -29,7 +29,7 @@ from prs3_calibration.core.extended_model import ExtendedParameters, load_parame
 from prs3_calibration.core.kinematics import closure_parameter_jacobian, forward_kinematics
 from prs3_calibration.core.kinematics import inverse_kinematics, loop_terms
 from prs3_calibration.core.model import KinematicParameters, PARAMETER_NAMES
-from prs3_calibration.core.models import model_named
+from prs3_calibration.core.model_lookup import model_named
 from prs3_calibration.core.singularity import solve_folds
 from prs3_calibration.simulation.as_built import as_built
 import pytest

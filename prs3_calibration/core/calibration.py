@@ -30,7 +30,7 @@ import numpy as np
 from prs3_calibration.core.gauge import gauge_representative
 from prs3_calibration.core.kinematics import KinematicsError
 from prs3_calibration.core.model import KinematicParameters, parameter_index, PARAMETER_NAMES
-from prs3_calibration.core.models import model_named, model_of_vector
+from prs3_calibration.core.model_lookup import model_named, model_of_vector
 from prs3_calibration.core.readings import Reading
 from prs3_calibration.core.references import absolute_reference, D0_NAMES, gauge_held
 from prs3_calibration.core.references import HeightReference, PointReference

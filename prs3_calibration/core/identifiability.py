@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 from prs3_calibration.core.gauge import held_indices
-from prs3_calibration.core.models import model_named
+from prs3_calibration.core.model_lookup import model_named
 from prs3_calibration.core.singularity import solve_folds
 
 #: Singular values below this fraction of the largest (column-scaled) count as zero: the

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
 import numpy as np
-from prs3_calibration.core.models import model_named
+from prs3_calibration.core.model_lookup import model_named
 from prs3_calibration.core.threads import one_blas_thread
 
 #: Leg pairs of the closure equations, in residual order.

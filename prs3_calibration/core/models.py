@@ -119,29 +119,3 @@ class KinematicModel:
 
     def __repr__(self):
         return f'<{self.name} kinematic model, {self.size} parameters>'
-
-
-def model_named(name):
-    """Return the model called `name` ('12' or 'extended'); ValueError lists the accepted."""
-    from prs3_calibration.core.extended_model import EXTENDED_MODEL
-    from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
-    known = {TWELVE_PARAMETER_MODEL.name: TWELVE_PARAMETER_MODEL,
-             EXTENDED_MODEL.name: EXTENDED_MODEL}
-    if isinstance(name, KinematicModel):
-        return name
-    try:
-        return known[str(name)]
-    except KeyError:
-        raise ValueError(f'unknown kinematic model {name!r}; accepted: '
-                         f'{", ".join(repr(k) for k in known)}') from None
-
-
-def model_of_vector(vector):
-    """Return the model whose parameter vectors have the length of `vector` (12 or 36)."""
-    from prs3_calibration.core.extended_model import EXTENDED_MODEL
-    from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
-    for model in (TWELVE_PARAMETER_MODEL, EXTENDED_MODEL):
-        if np.shape(vector) == (model.size,):
-            return model
-    raise ValueError(f'no kinematic model has {np.shape(vector)} parameters; accepted: 12 '
-                     '(model 12), 36 (model extended)')

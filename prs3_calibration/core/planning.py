@@ -30,7 +30,7 @@ from prs3_calibration.core.calibration import observation_system
 from prs3_calibration.core.gauge import gauge_held_names
 from prs3_calibration.core.kinematics import assemble, forward_kinematics, geometry
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
-from prs3_calibration.core.models import model_named
+from prs3_calibration.core.model_lookup import model_named
 from prs3_calibration.core.plan import Plan
 from prs3_calibration.core.readings import full_readings
 from prs3_calibration.core.references import gauge_held

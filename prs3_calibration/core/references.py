@@ -46,7 +46,8 @@ from prs3_calibration.core.gauge import gauge_held_names
 from prs3_calibration.core.kinematics import closure_parameter_jacobian, forward_kinematics
 from prs3_calibration.core.kinematics import loop_terms
 from prs3_calibration.core.model import TWELVE_PARAMETER_MODEL
-from prs3_calibration.core.models import COMPLEX_STEP, cross, model_of_vector
+from prs3_calibration.core.model_lookup import model_of_vector
+from prs3_calibration.core.models import COMPLEX_STEP, cross
 from prs3_calibration.core.yaml_files import read_yaml
 from scipy.spatial.transform import Rotation
 

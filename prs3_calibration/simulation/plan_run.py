@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 from prs3_calibration.core.kinematics import KinematicsError
-from prs3_calibration.core.models import model_named
+from prs3_calibration.core.model_lookup import model_named
 from prs3_calibration.core.readings import full_readings
 from prs3_calibration.simulation.simulator import (
     checked_encoder, checked_rate, encoder_readings, ReleasePhysics, simulate_release)
