@@ -16,19 +16,21 @@
 Benchmark the calibration's cost against the number of readings, and the optimal plan's.
 
 Calibration from nominal (d01 held at the true value, 1 um encoder noise) of a robot that
-matches the 12-parameter model (bench.calibration's perturbation), on N random feasible
-releases, N = 12, 48, 150, 500, 1000 (``--quick``: 12, 48, 150, and only one residual
-evaluation of the paper pipeline, whose whole fit takes minutes). Each calibration runs
-``--repeats`` times from a cold start (no cached geometry) and the median CPU run is reported:
-on a shared machine single runs vary by 2x. Printed per N: wall and CPU seconds of
-calibrate(); the ratio against (a) the paper's pipeline (bisection + finite-difference LM,
+matches the 12-parameter model (bench.calibration's perturbation), on the first N releases of
+one random feasible plan, N = 12, 48, 150, 500, 1000 (``--quick``: 12, 48, 150, and only one
+residual evaluation of the paper pipeline, whose whole fit takes minutes). Each calibration
+runs ``--repeats`` times from a cold start (no cached geometry), every size in turn within a
+repeat, and the median CPU run is reported: on a shared machine single runs vary by 2x, and
+its speed drifts over minutes. Printed per N: wall and CPU seconds of calibrate(); the ratio
+against (a) the paper's pipeline (bisection + finite-difference LM,
 bench.calibration.PaperPipeline) run on its own 12-reading plan (noise-free, 12 free
 parameters), and (b) a plain scipy least_squares(method='trf') with the analytic envelope
-Jacobian and no diagnostics, run here on the same readings; the share of calibrate() spent in
-diagnostics (screening, covariance, adequacy: _Screen, _set_aside_gross_errors, _summarise);
-and the growth of the CPU time per doubling of N. Targets: 48 readings <= 50 ms, 1000 <= 0.5 s,
-growth <= 2x per doubling, diagnostics <= 20 %. Then the optimal 48-release plan
-(``prs3-calib plan --count 48``: candidates, working space, selection), target <= 5 s CPU.
+Jacobian and no diagnostics, run here on the same readings with one BLAS thread; the share of
+calibrate() spent in diagnostics (screening, covariance, adequacy: _Screen,
+_set_aside_gross_errors, _summarise); and the growth of the CPU time per doubling of N.
+Targets: 48 readings <= 50 ms, 1000 <= 0.5 s, growth <= 2x per doubling, diagnostics <= 20 %.
+Then the optimal 48-release plan (``prs3-calib plan --count 48``: candidates, working space,
+selection), target <= 5 s CPU.
 
 Run from the repository root: ``python3 -m bench.calibration_speed [--quick]``.
 """
@@ -45,6 +47,7 @@ from prs3_calibration.core.calibration import UNPRODUCIBLE_RESIDUAL
 import prs3_calibration.core.kinematics as kinematics
 from prs3_calibration.core.planning import (
     candidate_configurations, LOCK_BAND, optimal_plan, workspace)
+from prs3_calibration.core.threads import one_blas_thread
 from scipy.optimize import least_squares
 
 NOISE = 1e-6
@@ -109,8 +112,14 @@ def random_plan(nominal, true, count, rng):
     return Plan(released[:count], q_locked[:count])
 
 
+@one_blas_thread
 def plain_trf(readings, initial):
-    """Fit the free parameters by scipy trf with the analytic envelope Jacobian, no extras."""
+    """
+    Fit the free parameters by scipy trf with the analytic envelope Jacobian, no extras.
+
+    With one BLAS thread, as calibrate(): BLAS worker threads left spinning by a multi-threaded
+    baseline would be counted in the CPU time of the calibration timed after it.
+    """
     released = np.array([r.released for r in readings])
     q_locked = np.array([r.q_locked for r in readings])
     measured = np.array([r.value for r in readings])
@@ -138,30 +147,43 @@ def plain_trf(readings, initial):
     return least_squares(fun, k0[free], jac=jac, method='trf', x_scale='jac')
 
 
-def timed(function, repeats):
-    """Return (result, Clock of the run with the median CPU time, its diagnostics share)."""
-    runs = []
-    for _ in range(repeats):
-        # Each run starts cold: no geometry (or its Jacobian) cached from an earlier one.
-        kinematics._cached_geometry.cache_clear()
-        with DiagnosticsTimer() as diagnostics, Clock() as clock:
-            result = function()
-        runs.append((clock.cpu, clock, diagnostics.seconds / max(clock.cpu, 1e-12), result))
-    runs.sort(key=lambda run: run[0])
-    _, clock, share, result = runs[len(runs) // 2]
-    return result, clock, share
+def timed_run(function):
+    """Return (result, Clock, diagnostics share) of one run from a cold start."""
+    # Each run starts cold: no geometry (or its Jacobian) cached from an earlier one.
+    kinematics._cached_geometry.cache_clear()
+    with DiagnosticsTimer() as diagnostics, Clock() as clock:
+        result = function()
+    return result, clock, diagnostics.seconds / max(clock.cpu, 1e-12)
+
+
+def median_run(runs):
+    """Return the (result, Clock, share) of `runs` with the median CPU time."""
+    return sorted(runs, key=lambda run: run[1].cpu)[len(runs) // 2]
 
 
 def calibration_rows(nominal, true, sizes, rng, repeats):
-    """Time calibrate() and the plain trf on each size (median of `repeats`); return rows."""
+    """
+    Time calibrate() and the plain trf on each size (median of `repeats`); return rows.
+
+    The sizes are nested (each plan the first N releases of one random plan), and each repeat
+    runs every size in turn, so the growth between sizes compares the same readings under the
+    same machine conditions (this VM's speed drifts over minutes).
+    """
     initial = nominal.replace(d01=true.d0[0])
+    everything = readings_of(true, random_plan(nominal, true, max(sizes), rng), NOISE, rng)
+    runs = {count: ([], []) for count in sizes}
+    for _ in range(repeats):
+        for count in sizes:
+            readings = everything[:count]
+            ours, plain = runs[count]
+            ours.append(timed_run(
+                lambda: calibrate(readings, initial, fixed=FIXED, noise_std=NOISE)))
+            plain.append(timed_run(lambda: plain_trf(readings, initial)))
     rows = []
+    free = [i for i, n in enumerate(nominal.model.parameter_names) if n not in FIXED]
     for count in sizes:
-        readings = readings_of(true, random_plan(nominal, true, count, rng), NOISE, rng)
-        result, ours, share = timed(
-            lambda: calibrate(readings, initial, fixed=FIXED, noise_std=NOISE), repeats)
-        reference, plain, _ = timed(lambda: plain_trf(readings, initial), repeats)
-        free = [i for i, n in enumerate(nominal.model.parameter_names) if n not in FIXED]
+        result, ours, share = median_run(runs[count][0])
+        reference, plain, _ = median_run(runs[count][1])
         agreement = np.max(np.abs(result.parameters.as_vector()[free] - reference.x))
         rows.append({'count': count, 'ours': ours, 'plain': plain,
                      'iterations': result.iterations, 'success': result.success,
