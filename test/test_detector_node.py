@@ -210,8 +210,9 @@ def test_driver_sim_to_detector_across_processes(ros_node, ros_processes):
     finished = [event for event in events if event['event'] == 'release_finished']
     completed = [event for event in finished if event['outcome'] == 'passed_fold']
     assert len(completed) == len(finished) >= 3, finished
-    # Under load the detector can lag the stream by many seconds (its reliable queue holds
-    # 20 s): wait for it to work through the backlog; this bounds time, not behaviour.
+    # Under load the detector can lag the stream by seconds (its reliable KEEP_ALL queue holds
+    # up to 5000 samples, 5 s at 1 kHz): wait for it to work through the backlog; this
+    # bounds time, not behaviour.
     assert spin_until(ros_node, lambda: len(readings) >= len(completed), STARTUP_TIMEOUT_SEC), \
         ros_processes.report()
     spin_until(ros_node, lambda: False, 0.5)        # nothing more may come
